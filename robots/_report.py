@@ -73,6 +73,7 @@ class ExecutionReport:
     tracking_error_mm: dict
     tracking_error_deg: dict
     target_tracking_error_mm: dict
+    target_tracking_error_deg: dict
     target_final_pose: tuple
     target_out_of_shelf: bool
     joint_jump_max: float

@@ -17,6 +17,17 @@ import numpy as np
 
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse, sq_from_dict
+from robots._urdf import CUP_RADIUS, TOOL_LENGTH
+
+# Carrying lift of the target above the board (m); Simulation.execute_se2_path's default.
+CARRY_LIFT = 0.003
+# Clearance kept between the tool and the walls (m): IK tracking error (max 0.31 mm measured on
+# the default episode) plus the walls' mesh tolerance, with room to spare.
+TOOL_CLEARANCE = 0.003
+# Radius of the vertical wrist links above the flange (bracelet, m; robots._urdf._LINKS). Used
+# only for targets whose top is more than TOOL_LENGTH below the wall tops, a layout the built-in
+# and generated scenes never have (robots._world keeps the flange above the walls).
+WRIST_RADIUS = 0.036
 
 __all__ = [
     "OBJECT_KINDS",
@@ -122,8 +133,9 @@ class ShelfSpec:
     ceiling_height : float
         Clear height between the board and the ceiling's lower face.
     wall_height : float
-        Height of the back and side walls. They stop below the arm's wrist (the ceiling rests on
-        four corner posts), so the wrist above a target held near a wall does not hit it.
+        Height of the back and side walls. They stop below the arm's flange (the ceiling rests
+        on four corner posts), so only the suction cup can reach them; the planning box keeps
+        the cup clear (:meth:`ShelfScene.tool_keepout`).
     wall_thickness : float
         Thickness of board, walls and ceiling.
     front_lip : float
@@ -262,12 +274,44 @@ class ShelfScene:
         t = self.target_object.footprint
         return np.array([self.shelf.x_max + t.bounding_radius + 0.01, t.center[1]])
 
+    def tool_keepout(self, lift=CARRY_LIFT):
+        """How far the planning box is inset from the walls so the suction tool clears them (m).
+
+        The planner moves only the held footprint, but the suction cup (radius ``CUP_RADIUS``)
+        sits on the target's top face; when that face is below the wall tops, a target
+        carried along a wall brings the cup into the wall although the footprint clears it
+        (the failure behind ``test_cup_clears_side_wall_regression``). The cup's centre must
+        stay ``CUP_RADIUS + TOOL_CLEARANCE`` from a wall; the footprint itself keeps its centre
+        at least its smallest support value ``h_min`` away, so insetting the box by the
+        difference is enough at every heading (conservative by ``h(theta) - h_min``). If even
+        the flange is below the wall tops, the whole wrist is in the way: the largest wrist
+        link radius (``WRIST_RADIUS``) is used instead.
+
+        Parameters
+        ----------
+        lift : float
+            Carrying height of the target's base above the board (m).
+        """
+        t = self.target_object
+        top = t.height + float(lift)
+        if top >= self.shelf.wall_height:
+            return 0.0
+        reach = CUP_RADIUS if top + TOOL_LENGTH >= self.shelf.wall_height else WRIST_RADIUS
+        phi = np.linspace(0.0, np.pi, 181)
+        h, _ = t.footprint.with_pose((0.0, 0.0), 0.0).support(np.c_[np.cos(phi), np.sin(phi)])
+        return float(max(0.0, reach + TOOL_CLEARANCE - float(np.min(h))))
+
     def workspace(self):
-        """``(lower, upper)`` of the 2D planning box: the interior, extended past the front."""
+        """``(lower, upper)`` of the 2D planning box: the interior, extended past the front.
+
+        The box bounds the held footprint. It is inset by :meth:`tool_keepout` from the back and
+        side walls, so the tool on the target clears them too.
+        """
         t = self.target_object.footprint
+        s = self.tool_keepout()
         x_hi = max(self.goal_xy[0] + t.bounding_radius + 0.01, self.shelf.x_max + 0.01)
-        lo = (self.shelf.x_min, self.shelf.y_min)
-        hi = (float(x_hi), self.shelf.y_max)
+        lo = (self.shelf.x_min + s, self.shelf.y_min + s)
+        hi = (float(x_hi), self.shelf.y_max - s)
         return lo, hi
 
     # -- scenario conversion ----------------------------------------------------------------

@@ -23,6 +23,7 @@ from retrieval.geometry import wrap_angle
 from robots._camera import PinholeCamera, ViewCamera, render
 from robots._ik import CAMERA_LINK, REST_POSE, TCP_LINK, IKSolver, tool_down_quat
 from robots._report import ExecutionReport, Observation
+from robots._scene import CARRY_LIFT
 from robots._urdf import JOINT_LOWER, JOINT_UPPER
 from robots._video import VideoSpec, VideoWriter, draw_polyline, write_png
 from robots._world import arm_base_pose, build_object, build_shelf, load_arm, object_color
@@ -416,7 +417,7 @@ class Simulation:
         self,
         poses,
         *,
-        lift=0.003,
+        lift=CARRY_LIFT,
         video=None,
         speed=0.05,
         angular_speed=0.5,
@@ -469,9 +470,13 @@ class Simulation:
         start_objects = {n: self.object_pose(n)[:3] for n in self.bodies if n != sc.target}
 
         # The grasp is made where the target really is (never teleported in the plane): the
-        # path is prefixed with that pose, the heading taken on the path's branch.
+        # path is prefixed with that pose, the heading taken on the path's branch. A
+        # superellipse is symmetric under a half turn, so the heading is matched modulo pi:
+        # matched modulo 2 pi, a heading off by pi made the held object spin a half turn in
+        # place before the path began, sweeping into its neighbours (batch seed 103).
         g = self.ground_truth()[[o.name for o in sc.objects].index(sc.target)].footprint
-        actual = np.array([g.center[0], g.center[1], P[0, 2] + wrap_angle(g.theta - P[0, 2])])
+        half = 0.5 * wrap_angle(2.0 * (g.theta - P[0, 2]))
+        actual = np.array([g.center[0], g.center[1], P[0, 2] + half])
         start_offset = (float(np.linalg.norm(actual[:2] - P[0, :2])), abs(actual[2] - P[0, 2]))
         if start_offset[0] > 1e-6 or start_offset[1] > 1e-6:
             P = np.vstack([actual, P])
@@ -513,7 +518,13 @@ class Simulation:
             [0, 0, 0],
             [0, 0, 0],
             [0, 0, tobj.height / 2],
-            childFrameOrientation=[1, 0, 0, 0],
+            # Tool down (a half turn about x), plus the yaw between wrist and object: 0 or pi
+            # (see the heading above), so attaching does not twist the object.
+            childFrameOrientation=(
+                Rotation.from_euler("z", D[0, 2] - g.theta) * Rotation.from_euler("x", np.pi)
+            )
+            .as_quat()
+            .tolist(),
             physicsClientId=cid,
         )
         p.changeConstraint(cons, maxForce=500.0, physicsClientId=cid)
@@ -535,7 +546,7 @@ class Simulation:
 
         contacts, open_ep = [], {}
         dmin, dpair, dshelf_min = np.inf, ("", ""), np.inf
-        err_p, err_a, err_t = [], [], []
+        err_p, err_a, err_t, err_ty = [], [], [], []
         lower, upper = np.array(JOINT_LOWER), np.array(JOINT_UPPER)
         limit_margin = np.inf
         q_prev = r0.q
@@ -617,6 +628,9 @@ class Simulation:
                 )
                 op = self.object_pose(sc.target)
                 err_t.append(np.linalg.norm(op[:2] - [x, y]))
+                # Heading of the held object against the path, modulo its half-turn symmetry.
+                yaw_k = Rotation.from_quat(op[3:]).as_euler("ZYX")[0]
+                err_ty.append(abs(0.5 * wrap_angle(2.0 * (yaw_k - th))))
             # Hold still, then measure what moved.
             for _ in range(int(round(settle_time / self.time_step))):
                 self.step()
@@ -667,6 +681,7 @@ class Simulation:
             tracking_error_mm=stats(err_p, 1e3),
             tracking_error_deg=stats(err_a, 180 / np.pi),
             target_tracking_error_mm=stats(err_t, 1e3),
+            target_tracking_error_deg=stats(err_ty, 180 / np.pi),
             target_final_pose=(float(op[0]), float(op[1]), yaw),
             target_out_of_shelf=out,
             joint_jump_max=float(jump_max),
@@ -701,6 +716,7 @@ class Simulation:
             tracking_error_mm=none,
             tracking_error_deg=none,
             target_tracking_error_mm=none,
+            target_tracking_error_deg=none,
             target_final_pose=(float(op[0]), float(op[1]), yaw),
             target_out_of_shelf=False,
             joint_jump_max=0.0,

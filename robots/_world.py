@@ -10,8 +10,9 @@ Layout (default scene numbers; all relative to the shelf, so generated scenes us
   object cannot be lifted over others (the paper's height restriction); the arm still has
   0.23 m of head-room to bend its elbow inside the shelf.
 * Back and side walls are 0.34 m high, below the arm's flange, so a target carried along a wall
-  does not bring the wrist into it; the ceiling rests on four posts 80 mm outside the side
-  walls (``POST_OFFSET``).
+  does not bring the wrist into it (the 20 mm suction cup on a 0.33 m target is at wall height:
+  ``ShelfScene.tool_keepout`` insets the planning box for it); the ceiling rests on four posts
+  80 mm outside the side walls (``POST_OFFSET``).
 * The arm base stands on a pedestal 0.28 m in front of the open front, on the shelf's centre
   line, 0.10 m above the board (``ARM_BASE_OFFSET``), facing into the shelf. With these numbers
   the IK reaches the whole interior at carrying height, no link closer than 12 mm to the

@@ -26,3 +26,18 @@ def straight_path(scene, x_end=0.40, n=5):
     t = scene.target_object.footprint
     xs = np.linspace(t.center[0], x_end, n)
     return np.c_[xs, np.full(n, t.center[1]), np.full(n, t.theta)]
+
+
+def wall_slot_scene(target_height=0.33, slot=0.024):
+    """A barrier across the shelf leaving one slot of width ``slot`` along the left side wall.
+
+    The 20 mm wide target fits the default 24 mm slot, but its suction cup (radius 15 mm,
+    centred on the target) would then overlap the wall when the target's top is below the
+    wall tops.
+    """
+    shelf = ShelfSpec()
+    mid = (shelf.y_min + slot + shelf.y_max) / 2
+    half = (shelf.y_max - shelf.y_min - slot) / 2
+    target = SceneObject("target", Superellipse(0.035, 0.010, 1.0, (0.10, mid), 0.0), target_height)
+    barrier = SceneObject("barrier", Superellipse(0.03, half, 0.1, (0.25, mid), 0.0), 0.28)
+    return ShelfScene(shelf, (target, barrier), "target", goal=(0.50, mid), name="wall-slot")

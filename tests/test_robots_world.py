@@ -12,7 +12,7 @@ import robots
 from retrieval.geometry import Superellipse, Superquadric, distance, pairwise_distances
 from robots._default import DEFAULT_SCENE_PATH, build_default_scene
 from robots._mesh import footprint_ring, hull_support_error
-from tests._fixtures_robots import corridor_scene, straight_path
+from tests._fixtures_robots import corridor_scene, straight_path, wall_slot_scene
 
 pb = pytest.importorskip("pybullet")
 
@@ -102,6 +102,40 @@ def test_exit_check_detects_a_walled_in_target():
     blocked = sc.with_objects((*sc.objects, wall))
     assert robots.check_exit(sc).feasible
     assert not robots.check_exit(blocked).feasible
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_cup_clears_side_wall_regression(seed):
+    """The suction cup hit the side walls while the footprint cleared them (batch seeds 54,
+    91, 93, 101, 135, 187): the planning box must keep the cup's centre CUP_RADIUS +
+    TOOL_CLEARANCE from every wall at every heading at which the footprint fits the box."""
+    from robots._scene import TOOL_CLEARANCE
+    from robots._urdf import CUP_RADIUS
+
+    sc = robots.generate_scene(seed, n_objects=4)
+    (x0, y0), (x1, y1) = sc.workspace()
+    sh, fp = sc.shelf, sc.target_object.footprint
+    assert sc.target_object.height < sh.wall_height  # the cup is at wall height
+    for th in np.random.default_rng(seed).uniform(-np.pi, np.pi, 200):
+        lo, hi = fp.with_pose((0.0, 0.0), th).bounds()
+        # Centres as close to the back and side walls as the box allows at this heading.
+        assert x0 - lo[0] - sh.x_min >= CUP_RADIUS + TOOL_CLEARANCE - 1e-6
+        assert y0 - lo[1] - sh.y_min >= CUP_RADIUS + TOOL_CLEARANCE - 1e-6
+        assert sh.y_max - (y1 - hi[1]) >= CUP_RADIUS + TOOL_CLEARANCE - 1e-6
+
+
+def test_slot_along_a_wall_is_too_narrow_for_the_cup_but_not_above_the_walls():
+    from retrieval.planning import plan
+
+    low = wall_slot_scene(target_height=0.33)  # top below the 0.34 m walls
+    high = wall_slot_scene(target_height=0.35)  # cup above the walls: only the footprint counts
+    assert high.tool_keepout() == 0.0 and low.tool_keepout() > 0.0
+    ok = plan(high.to_scenario())
+    assert ok.status == "success"
+    assert np.min(ok.poses[:, 1]) < low.shelf.y_min + 0.015  # it used the slot by the wall
+    blocked = plan(low.to_scenario())
+    assert blocked.status == "failure" and blocked.reason == "passage_too_narrow"
+    assert not robots.check_exit(low).feasible and robots.check_exit(high).feasible
 
 
 # -- collision meshes -----------------------------------------------------------------------
@@ -274,3 +308,20 @@ def test_grasp_is_made_at_the_true_pose_not_the_paths_first_row():
         rep = sim.execute_se2_path(path, speed=0.1, settle_time=0.1)
     assert abs(rep.extra["start_offset_mm"] - 4.0) < 0.5
     np.testing.assert_allclose(rep.target_final_pose[:2], path[-1, :2], atol=1e-3)
+
+
+def test_grasp_heading_off_by_a_half_turn_does_not_spin_the_object_regression():
+    """A plan whose start heading is the true one plus pi (the same footprint) used to be
+    prefixed with a half turn in place, and once that was fixed the grasp constraint twisted
+    the object by pi on attaching (batch seed 103: the spinning target hit a neighbour)."""
+    sc = corridor_scene(0.07)
+    path = straight_path(sc, x_end=0.20, n=3)
+    path[:, 2] += np.pi
+    with robots.Simulation(sc) as sim:
+        rep = sim.execute_se2_path(path, speed=0.1, settle_time=0.1)
+    assert rep.extra["start_offset_deg"] < 0.1  # settling turns it by about 0.001 deg
+    assert not rep.contacts and not rep.ik_failed
+    assert rep.target_tracking_error_deg["max"] < 1.0  # the object never turned away
+    final = rep.target_final_pose
+    np.testing.assert_allclose(final[:2], path[-1, :2], atol=1e-3)
+    assert abs(0.5 * np.angle(np.exp(2j * (final[2] - path[-1, 2])))) < np.deg2rad(1.0)

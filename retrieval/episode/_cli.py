@@ -44,15 +44,24 @@ def register(subparsers):
         " see retrieval.episode.DEFAULT_SAFETY_MARGIN)",
     )
     p.add_argument("--image-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
-    p.add_argument("--video", default=None, metavar="OUT.mp4")
-    p.add_argument("--json", default=None, metavar="OUT", help="write the full report (JSON)")
-    p.add_argument("--png", default=None, metavar="OUT", help="write the Fig. 2-style plot")
+    p.add_argument(
+        "--out",
+        default="out/episode",
+        metavar="DIR",
+        help="where the video, report and figure go unless given one by one"
+        " (default: out/episode: episode.mp4, report.json, figure.png)",
+    )
+    p.add_argument("--video", default=None, metavar="OUT.mp4", help="default: DIR/episode.mp4")
+    p.add_argument("--no-video", action="store_true", help="do not record (execution is faster)")
+    p.add_argument("--json", default=None, metavar="OUT", help="the full report (JSON)")
+    p.add_argument("--png", default=None, metavar="OUT", help="the Fig. 2-style plot")
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     import json
+    from pathlib import Path
 
     from retrieval.episode._runner import run_episode
     from retrieval.scenario import write_atomic
@@ -60,24 +69,27 @@ def run(args: argparse.Namespace) -> int:
     scene = args.scene
     if scene is None and args.seed is not None:
         scene = "generated"
+    out = Path(args.out)
+    video = None if args.no_video else (args.video or str(out / "episode.mp4"))
+    json_out = args.json or str(out / "report.json")
+    png_out = args.png or str(out / "figure.png")
+    for f in (video, json_out, png_out):
+        if f is not None:
+            Path(f).parent.mkdir(parents=True, exist_ok=True)
     rep = run_episode(
         scene,
         seed=args.seed,
         target=args.target,
         safety_margin=args.margin,
-        video=args.video,
+        video=video,
         image_size=tuple(args.image_size),
     )
     d = rep.to_dict()
-    if args.json:
-        write_atomic(args.json, json.dumps(d, indent=2, allow_nan=False))
-    if args.png:
-        from retrieval.episode._plot import plot_episode
+    write_atomic(json_out, json.dumps(d, indent=2, allow_nan=False))
+    from retrieval.episode._plot import plot_episode
 
-        plot_episode(d, args.png)
+    plot_episode(d, png_out)
     print(rep.summary())
-    if args.json:
-        print(f"  report      {args.json}")
-    if args.png:
-        print(f"  figure      {args.png}")
+    print(f"  report      {json_out}")
+    print(f"  figure      {png_out}")
     return 0 if rep.success else 1

@@ -51,6 +51,9 @@ __all__ = [
 # the report records the margin used. benchmarks/bench_episodes.py recomputes these figures.
 DEFAULT_SAFETY_MARGIN = 0.004
 
+# Planner failures a smaller safety margin can cure; the others (start or goal in collision
+# with the fitted shapes themselves, time limit) do not depend on the margin.
+MARGIN_RETRY_REASONS = ("passage_too_narrow", "no_path", "validation_failed")
 REFERENCE_TIME_LIMIT = 60.0  # seconds for the ground-truth feasibility plan
 
 MATCH_GATE = 0.03  # metres: a fitted centre farther than this from a true one is no match
@@ -525,15 +528,15 @@ def run_episode(
         scn = build_planning_scenario(shelf_scn, fitted, fit_of[target_name], name=scene_name)
 
         t0 = time.perf_counter()
-        # Default margin: a preference, not a wall. Where the passage is too narrow for it,
-        # halve it, then plan without (the report says which margin was used). An explicit
-        # margin is used as given.
+        # Default margin: a preference, not a wall. Where the passage is too narrow for it, or
+        # no route keeps it through the turns, halve it, then plan without (the report says
+        # which margin was used). An explicit margin is used as given.
         schedule = [margin] if safety_margin is not None else [margin, margin / 2, 0.0]
         tried = []
         for m in dict.fromkeys(schedule):
             plan = _plan(scn, m, **(planner_options or {}))
             tried.append({"margin": m, "status": plan.status, "reason": plan.reason})
-            if plan.status == "success" or plan.reason != "passage_too_narrow":
+            if plan.status == "success" or plan.reason not in MARGIN_RETRY_REASONS:
                 break
         base["safety_margin"] = m
         lap("plan", t0)
