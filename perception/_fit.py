@@ -1,26 +1,31 @@
-"""Robust superellipse fitting to an object outline, with fit quality.
+"""Robust superellipse fitting to object outlines, batched over objects and starts, with quality.
 
 The model is ``(cx, cy, theta, log a, log b, z)`` with ``eps = 0.05 + 1.9 sigmoid(z)``, so the
 problem is unconstrained; the residual of an outline point is its first-order geometric
 distance to the curve, ``(N - 1) / |grad N|``, where ``N`` is the radial gauge (``N = 1`` on the
-curve, homogeneous of degree one). ``scipy.optimize.least_squares`` (trf) minimizes the weighted
-residuals under a robust loss (``soft_l1`` by default) with an analytic Gauss-Newton Jacobian
-``h dN/dx`` (``h = 1 / |grad N|`` held fixed: the dropped term is proportional to ``N - 1``,
-zero on the curve).
+curve, homogeneous of degree one). The Jacobian is the analytic Gauss-Newton one, ``h dN/dx``
+(``h = 1 / |grad N|`` held fixed: the dropped term is proportional to ``N - 1``, zero on the
+curve). The weighted residuals are minimized under a robust loss (``soft_l1`` by default) by a
+Levenberg-Marquardt iteration run on all objects and all their starts at once
+(:func:`perception._lm.batched_lm`: padded point arrays, weight-0 padding); the SciPy
+``least_squares`` (trf) solve of the same objective is kept as ``method="trf"`` for reference.
 
 Initialization is from the outline's second moments (PCA axes; extents from the projections)
 and, as a second start when it disagrees, from ``cv2.minAreaRect``; ``eps`` starts from the
-area ratio ``area / (4 a b) = Gamma(1 + eps/2)^2 / Gamma(1 + eps)`` inverted numerically. The
-best of the starts wins. Symmetries are folded into a canonical form: ``a >= b`` (else swap and
+area ratio ``area / (4 a b) = Gamma(1 + eps/2)^2 / Gamma(1 + eps)`` inverted numerically.
+Near-isotropic outlines also try the square-or-diamond reading (theta + pi/4, eps -> 2 - eps).
+Starts run in two batched rounds: first the cheapest start of each object (both readings for
+near-isotropic ones), then the other start only for objects whose first fit is poor; the
+lowest cost wins. Symmetries are folded into a canonical form: ``a >= b`` (else swap and
 rotate by pi/2) and ``theta`` modulo pi in ``[-pi/2, pi/2)``.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.special import gamma
 
+from perception._lm import batched_lm, robust_cost
 from retrieval.geometry import Superellipse
 
 __all__ = [
@@ -35,6 +40,10 @@ EPS_LO, EPS_HI = 0.05, 1.95
 
 _EPS_GRID = np.linspace(0.0, 2.0, 401)
 _RATIO_GRID = gamma(1 + _EPS_GRID / 2) ** 2 / gamma(1 + _EPS_GRID)  # decreasing 1 -> 0.5
+_TINY = 1e-300
+# |z| <= 12 keeps eps within 1e-5 of its bounds: beyond, the sigmoid is flat and the
+# iteration would only crawl.
+_BOUNDS = (np.array([-np.inf] * 5 + [-12.0]), np.array([np.inf] * 5 + [12.0]))
 
 
 def eps_from_area_ratio(ratio):
@@ -51,9 +60,13 @@ def canonical_params(a, b, theta):
     return float(a), float(b), float(theta)
 
 
+def _sigmoid(z):
+    return 1.0 / (1.0 + np.exp(-np.clip(z, -60.0, 60.0)))
+
+
 def _eps_of(z):
     """The exponent from its unbounded parameter: a sigmoid onto ``(EPS_LO, EPS_HI)``."""
-    return EPS_LO + (EPS_HI - EPS_LO) / (1.0 + np.exp(-np.clip(z, -60.0, 60.0)))
+    return EPS_LO + (EPS_HI - EPS_LO) * _sigmoid(z)
 
 
 def _z_of(eps):
@@ -61,54 +74,75 @@ def _z_of(eps):
     return float(np.log(f / (1.0 - f)))
 
 
-def _gauge_terms(x, pts):
-    """Gauge ``N``, its partials and the geometric scale ``h = 1 / |grad_xy N|`` at ``x``."""
-    c, s = np.cos(x[2]), np.sin(x[2])
-    dx = pts[:, 0] - x[0]
-    dy = pts[:, 1] - x[1]
-    a, b = np.exp(x[3]), np.exp(x[4])
-    p = 2.0 / _eps_of(x[5])
+def _terms(x, pts, sw, jac=True):
+    """Weighted residuals ``sw (N - 1) h`` and their Jacobian, batched over problems.
+
+    Parameters
+    ----------
+    x : ndarray, shape (P, 6)
+    pts : ndarray, shape (P, m, 2)
+    sw : ndarray, shape (P, m)
+        Square-root weights (0 for padding).
+    jac : bool
+        Also return the Jacobian.
+
+    Returns
+    -------
+    r : ndarray, shape (P, m)
+    J : ndarray, shape (P, 6, m), or None
+        Parameters first: the normal equations are then contiguous batched products.
+    """
+    th = x[:, 2:3]
+    c, s = np.cos(th), np.sin(th)
+    a, b = np.exp(x[:, 3:4]), np.exp(x[:, 4:5])
+    sig = _sigmoid(x[:, 5:6])
+    p = 2.0 / (EPS_LO + (EPS_HI - EPS_LO) * sig)
+    dx = pts[..., 0] - x[:, 0:1]
+    dy = pts[..., 1] - x[:, 1:2]
     u = (c * dx + s * dy) / a
-    v = (-s * dx + c * dy) / b
+    v = (c * dy - s * dx) / b
     au, av = np.abs(u), np.abs(v)
-    m = np.maximum(np.maximum(au, av), 1e-300)
+    # Max-scaled terms: one of su, sv is 1, so the powers never overflow.
+    m = np.maximum(np.maximum(au, av), _TINY)
     su, sv = au / m, av / m
-    tu, tv = su**p, sv**p
+    lsu, lsv = np.log(np.maximum(su, _TINY)), np.log(np.maximum(sv, _TINY))
+    tu, tv = np.exp(p * lsu), np.exp(p * lsv)
     # A point exactly at the centre has su = sv = 0; keep it finite (it is far from the curve).
-    ssum = np.maximum(tu + tv, 1e-300)
-    root = ssum ** (1.0 / p)
+    ssum = np.maximum(tu + tv, _TINY)
+    lss = np.log(ssum)
+    root = np.exp(lss / p)
     n = m * root
     k = root / ssum
-    # dN/du = sign(u) (|u| / N)^(p - 1), written with the max-scaled terms (no overflow);
-    # su^(p-1) = tu / su saves a power (su = 0 gives 0, as it should for p > 1).
-    nu = np.sign(u) * np.divide(tu, su, out=np.zeros_like(su), where=su > 0) * k
-    nv = np.sign(v) * np.divide(tv, sv, out=np.zeros_like(sv), where=sv > 0) * k
-    h = 1.0 / np.maximum(np.hypot(nu / a, nv / b), 1e-12)
-    return n, h, (c, s, a, b, p, u, v, su, sv, tu, tv, ssum, nu, nv)
+    # dN/du = sign(u) (|u| / N)^(p - 1) = sign(u) su^(p-1) root / ssum; su^(p-1) = tu / su
+    # (0 at su = 0, as it should for p > 1).
+    nu = np.sign(u) * (tu / np.maximum(su, _TINY)) * k
+    nv = np.sign(v) * (tv / np.maximum(sv, _TINY)) * k
+    gu, gv = nu / a, nv / b
+    h = 1.0 / np.maximum(np.sqrt(gu * gu + gv * gv), 1e-12)
+    swh = sw * h
+    r = swh * (n - 1.0)
+    if not jac:
+        return r, None
+    dn_dp = n * ((tu * lsu + tv * lsv) / (p * ssum) - lss / (p * p))
+    J = np.empty((r.shape[0], 6, r.shape[1]))
+    J[:, 0] = -(gu * c - gv * s)
+    J[:, 1] = -(gu * s + gv * c)
+    J[:, 2] = nu * v * (b / a) - nv * u * (a / b)
+    J[:, 3] = -nu * u
+    J[:, 4] = -nv * v
+    J[:, 5] = dn_dp * ((-0.5 * (EPS_HI - EPS_LO)) * p * p * sig * (1.0 - sig))
+    J *= swh[:, None, :]
+    return r, J
 
 
 def _residuals(x, pts, sw):
-    """Weighted first-order geometric residuals ``(N - 1) h``, shape (n,)."""
-    n, h, _ = _gauge_terms(x, pts)
-    return sw * (n - 1.0) * h
+    """Weighted residuals of one problem: ``x`` shape (6,), ``pts`` (m, 2) -> (m,)."""
+    return _terms(np.asarray(x, float)[None], pts[None], sw[None], jac=False)[0][0]
 
 
 def _jac(x, pts, sw):
-    """Gauss-Newton Jacobian ``h dN/dx`` (the ``(N - 1) dh`` term vanishes on the curve)."""
-    n, h, (c, s, a, b, p, u, v, su, sv, tu, tv, ssum, nu, nv) = _gauge_terms(x, pts)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lsu = np.where(su > 0, tu * np.log(np.where(su > 0, su, 1.0)), 0.0)
-        lsv = np.where(sv > 0, tv * np.log(np.where(sv > 0, sv, 1.0)), 0.0)
-    dn_dp = n * (-np.log(ssum) / p**2 + (lsu + lsv) / (p * ssum))
-    J = np.empty((len(pts), 6))
-    J[:, 0] = nu * (-c / a) + nv * (s / b)
-    J[:, 1] = nu * (-s / a) + nv * (-c / b)
-    J[:, 2] = nu * (v * b / a) + nv * (-u * a / b)
-    J[:, 3] = -nu * u
-    J[:, 4] = -nv * v
-    sig = 1.0 / (1.0 + np.exp(-np.clip(x[5], -60.0, 60.0)))
-    J[:, 5] = dn_dp * (-0.5 * p * p) * (EPS_HI - EPS_LO) * sig * (1.0 - sig)
-    return J * (sw * h)[:, None]
+    """Jacobian of one problem, shape (m, 6)."""
+    return _terms(np.asarray(x, float)[None], pts[None], sw[None])[1][0].T
 
 
 def _starts(pts):
@@ -156,39 +190,90 @@ class SEResult:
         self.sq, self.residuals, self.success, self.cost = sq, residuals, success, cost
 
 
-def _robust(r, f_scale):
-    z = (r / f_scale) ** 2
-    return 2.0 * (np.sqrt(1.0 + z) - 1.0)
-
-
 def _rms(fun, sw):
     ok = sw >= 1.0
     r = fun[ok] if ok.any() else fun
     return float(np.sqrt(np.mean(r**2)))
 
 
-def _run(x0, pts, sw, loss, f_scale, max_nfev):
-    # Unbounded parameters (log axes, sigmoid exponent): trf without bounds skips the
-    # scaling and feasibility bookkeeping that dominated the run time with bounds.
-    return least_squares(
-        _residuals,
-        x0,
-        jac=_jac,
-        args=(pts, sw),
-        loss=loss,
-        f_scale=f_scale,
-        x_scale="jac",
-        max_nfev=max_nfev,
-        # Relative 1e-5 is sub-micrometre on centimetre shapes; tighter only costs steps.
-        xtol=1e-5,
-        ftol=1e-5,
-        gtol=1e-5,
-        method="trf",
-    )
+def _clean(points, weights):
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=float).ravel()
+    finite = np.all(np.isfinite(pts), axis=1) & np.isfinite(w)
+    return pts[finite], np.sqrt(np.clip(w[finite], 0.0, 1.0))
+
+
+def _result(x, pts, success, cost):
+    a, b, th = canonical_params(np.exp(x[3]), np.exp(x[4]), x[2])
+    sq = Superellipse(a, b, float(_eps_of(x[5])), (float(x[0]), float(x[1])), th)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        r = _residuals(x, pts, np.ones(len(pts)))
+    if not success and not np.isfinite(cost):
+        r = np.nan_to_num(r, nan=np.inf)
+    return SEResult(sq, r, bool(success), float(cost))
+
+
+def _fit_trf(pts, sw, loss, f_scale, max_nfev, accept_rms):
+    """Reference: the starts run one by one through ``scipy.optimize.least_squares``."""
+    from scipy.optimize import least_squares
+
+    starts, isotropic = _starts(pts)
+    cost0 = [float(robust_cost(_residuals(x0, pts, sw), f_scale, loss)) for x0 in starts]
+    order = _start_order(cost0, isotropic)
+    best = None
+    for x0 in [starts[i] for i in order]:
+        if best is not None and not isotropic and _rms(best.fun, sw) <= accept_rms:
+            break
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                res = least_squares(
+                    _residuals,
+                    x0,
+                    jac=_jac,
+                    args=(pts, sw),
+                    loss=loss,
+                    f_scale=f_scale,
+                    x_scale="jac",
+                    max_nfev=max_nfev,
+                    xtol=1e-5,
+                    ftol=1e-5,
+                    gtol=1e-5,
+                    method="trf",
+                )
+        except (ValueError, np.linalg.LinAlgError):
+            # Non-finite residuals at a degenerate start: skipped.
+            continue
+        if best is None or res.cost < best.cost:
+            best = res
+    if best is None:
+        return _result(starts[0], pts, False, np.inf)
+    return _result(best.x, pts, best.status > 0, best.cost)
+
+
+def _start_order(cost0, isotropic):
+    """Which starts run, in order: the best of each reading (isotropic) or all by cost."""
+    if isotropic:
+        half = len(cost0) // 2
+        return [int(np.argmin(cost0[:half])), half + int(np.argmin(cost0[half:]))]
+    return [int(i) for i in np.argsort(cost0)]
+
+
+def _pad(sets, width, fill):
+    out = np.full((len(sets), width) + sets[0].shape[1:], fill, dtype=float)
+    for i, s in enumerate(sets):
+        out[i, : len(s)] = s
+    return out
 
 
 def fit_superellipse(
-    points, weights=None, *, loss="soft_l1", f_scale=0.0015, max_nfev=50, accept_rms=0.0012
+    points,
+    weights=None,
+    *,
+    loss="soft_l1",
+    f_scale=0.0015,
+    max_nfev=50,
+    accept_rms=0.0012,
+    method="lm",
 ):
     """Fit a superellipse to outline points.
 
@@ -199,70 +284,135 @@ def fit_superellipse(
     weights : array-like, shape (n,), optional
         Per-point confidence in [0, 1].
     loss : str
-        ``least_squares`` robust loss.
+        Robust loss (one of ``scipy.optimize.least_squares``'s).
     f_scale : float
         Inlier scale of the loss (m).
     max_nfev : int
         Iteration budget per start.
     accept_rms : float
-        Further starts are skipped once a fit has this RMS (m) on the full-weight points
+        The second start is skipped once a fit has this RMS (m) on the full-weight points
         (near-isotropic outlines always try both the square and the diamond reading).
+    method : {"lm", "trf"}
+        ``"lm"``: the batched Levenberg-Marquardt of :func:`fit_superellipses` on this one
+        outline; ``"trf"``: ``scipy.optimize.least_squares`` per start (reference, slower).
 
     Returns
     -------
     SEResult
         ``sq`` canonical, ``residuals`` unweighted geometric distances, shape (n,).
     """
-    pts = np.asarray(points, dtype=float)
-    w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=float)
-    finite = np.all(np.isfinite(pts), axis=1) & np.isfinite(w)
-    pts, w = pts[finite], w[finite]
-    sw = np.sqrt(np.clip(w, 0.0, 1.0))
-    best = None
-    starts, isotropic = _starts(pts)
-    cost0 = [float(np.sum(_robust(_residuals(x0, pts, sw), f_scale))) for x0 in starts]
-    if isotropic:
-        # Square-or-diamond: the best start of each reading runs (second half = rotated).
-        half = len(starts) // 2
-        pick = [int(np.argmin(cost0[:half])), half + int(np.argmin(cost0[half:]))]
-        starts = [starts[i] for i in pick]
-    else:
-        # Best start first; the others only run if it does not explain the outline well.
-        starts = [starts[i] for i in np.argsort(cost0)]
-    for x0 in starts:
-        # A circle-like outline also admits a rounded square at 45 degrees within a fraction
-        # of a millimetre, so both readings always run for it.
-        if best is not None and not isotropic and _rms(best.fun, sw) <= accept_rms:
-            break
-        try:
-            # Degenerate starts (sliver blobs) overflow in the gauge; they are caught below.
-            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                res = _run(x0, pts, sw, loss, f_scale, max_nfev)
-        except (ValueError, np.linalg.LinAlgError):
-            # A start scipy refuses (non-finite residuals at a degenerate start) is skipped;
-            # the fit is reported as not converged below if no start runs.
-            continue
-        if best is None or res.cost < best.cost:
-            best = res
-    if best is None:
-        x = starts[0]
-        a, b, th = canonical_params(np.exp(x[3]), np.exp(x[4]), x[2])
-        sq = Superellipse(a, b, float(_eps_of(x[5])), (float(x[0]), float(x[1])), th)
-        r = _residuals(x, pts, np.ones(len(pts)))
-        return SEResult(sq, np.nan_to_num(r, nan=np.inf), False, float("inf"))
-    x = best.x
-    a, b, th = canonical_params(np.exp(x[3]), np.exp(x[4]), x[2])
-    sq = Superellipse(a, b, float(_eps_of(x[5])), (float(x[0]), float(x[1])), th)
-    r = _residuals(x, pts, np.ones(len(pts)))
-    return SEResult(sq, r, bool(best.status > 0), float(best.cost))
+    if method == "trf":
+        pts, sw = _clean(points, weights)
+        return _fit_trf(pts, sw, loss, f_scale, max_nfev, accept_rms)
+    if method != "lm":
+        raise ValueError(f"unknown method {method!r}")
+    return fit_superellipses(
+        [points],
+        None if weights is None else [weights],
+        loss=loss,
+        f_scale=f_scale,
+        max_nfev=max_nfev,
+        accept_rms=accept_rms,
+    )[0]
 
 
-def fit_superellipses(point_sets, weight_sets=None, **kwargs):
-    """:func:`fit_superellipse` for each outline (list of SEResult).
+def fit_superellipses(
+    point_sets, weight_sets=None, *, loss="soft_l1", f_scale=0.0015, max_nfev=50, accept_rms=0.0012
+):
+    """Fit a superellipse to each outline, all objects and starts in one batched solve.
 
-    A single stacked problem (block-diagonal sparse Jacobian, lsmr) was measured slower here
-    (220 vs 190 ms CPU per frame): lsmr's inner iterations cost more than the saved calls.
+    Same model, starts, loss and start selection as :func:`fit_superellipse` with
+    ``method="trf"``. Solving the problems together replaces a ``least_squares`` call per
+    object and start, whose fixed per-call overhead dominated: on 40 recorded frames of 9
+    objects the fit took 41 ms of CPU per frame with ``least_squares`` and 12 ms batched
+    (same shared machine, same run). A winning fit that has not converged within the budget
+    is re-solved with the ``"trf"`` reference (a few in a thousand outlines).
+
+    Parameters
+    ----------
+    point_sets : list of array-like, each shape (n_i, 2)
+    weight_sets : list of array-like, each shape (n_i,), optional
+
+    Returns
+    -------
+    list of SEResult
     """
+    n_obj = len(point_sets)
     if weight_sets is None:
-        weight_sets = [None] * len(point_sets)
-    return [fit_superellipse(p, w, **kwargs) for p, w in zip(point_sets, weight_sets, strict=True)]
+        weight_sets = [None] * n_obj
+    if len(weight_sets) != n_obj:
+        raise ValueError("point_sets and weight_sets differ in length")
+    if n_obj == 0:
+        return []
+    clean = [_clean(p, w) for p, w in zip(point_sets, weight_sets, strict=True)]
+    width = max(1, max(len(p) for p, _ in clean))
+    # Padding repeats a real point (finite terms) with weight 0.
+    PTS = _pad([p if len(p) else np.zeros((1, 2)) for p, _ in clean], width, 0.0)
+    for i, (p, _) in enumerate(clean):
+        PTS[i, len(p) :] = p[0] if len(p) else 0.0
+    SW = _pad([w if len(w) else np.zeros(1) for _, w in clean], width, 0.0)
+    starts, iso, owner = [], [], []
+    for i, (p, _) in enumerate(clean):
+        s, is_iso = _starts(p)
+        starts.append(s)
+        iso.append(is_iso)
+        owner.extend([i] * len(s))
+    X0 = np.concatenate([np.array(s) for s in starts])
+    owner = np.asarray(owner)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        r0, _ = _terms(X0, PTS[owner], SW[owner], jac=False)
+        cost0 = robust_cost(r0, f_scale, loss)
+    cost0 = np.where(np.isfinite(cost0), cost0, np.inf)
+    first = np.cumsum([0] + [len(s) for s in starts])
+    round1, later = [], []
+    for i in range(n_obj):
+        order = _start_order(list(cost0[first[i] : first[i + 1]]), iso[i])
+        picks = [first[i] + j for j in order]
+        if iso[i]:
+            round1.extend(picks)
+        else:
+            round1.append(picks[0])
+            later.extend(picks[1:])
+    best_x = X0[[first[i] for i in range(n_obj)]].copy()
+    best_cost = np.full(n_obj, np.inf)
+    best_ok = np.zeros(n_obj, bool)
+    best_rms = np.full(n_obj, np.inf)
+
+    def run(idx):
+        idx = np.asarray(idx, int)
+        if idx.size == 0:
+            return
+        own = owner[idx]
+        x, cost, conv, _ = batched_lm(
+            _terms,
+            X0[idx],
+            (PTS[own], SW[own]),
+            loss=loss,
+            f_scale=f_scale,
+            max_iter=max_nfev,
+            ftol=1e-5,
+            xtol=1e-5,
+            bounds=_BOUNDS,
+        )
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+            r, _ = _terms(x, PTS[own], SW[own], jac=False)
+        for j, o in enumerate(own):
+            if cost[j] < best_cost[o]:
+                best_cost[o], best_x[o], best_ok[o] = cost[j], x[j], conv[j]
+                best_rms[o] = _rms(r[j, : len(clean[o][0])], clean[o][1])
+
+    run(round1)
+    run([j for j in later if not best_rms[owner[j]] <= accept_rms])
+    out = []
+    for i, (p, sw) in enumerate(clean):
+        ok = np.isfinite(best_cost[i])
+        if not (best_ok[i] and ok):
+            # Rare (a few in a thousand): the iteration still creeps after the budget, e.g.
+            # towards an ever larger shape through a partial arc. The reference solver's
+            # trust region stops near the start there; its converged answer is kept.
+            ref = _fit_trf(p, sw, loss, f_scale, max_nfev, accept_rms)
+            if ref.success or not ok:
+                out.append(ref)
+                continue
+        out.append(_result(best_x[i], p, best_ok[i] and ok, best_cost[i]))
+    return out

@@ -6,7 +6,7 @@ import numpy as np
 
 from perception._types import HeightMap
 
-__all__ = ["build_heightmap", "points_to_cells"]
+__all__ = ["build_heightmap", "points_to_cells", "percentile_linear"]
 
 _MARGIN_CELLS = 4
 _MAX_CELLS = 4096  # per side; a 1 mm grid of 4 m is far beyond any shelf
@@ -65,3 +65,13 @@ def points_to_cells(hm, uv):
     size = np.array([hm.shape[1], hm.shape[0]])
     cols, rows, ok = _cells(uv, (hm.u0, hm.v0), hm.resolution, size)
     return rows, cols, ok
+
+
+def percentile_linear(x, q):
+    """``np.percentile(x, q)`` (linear method) of a 1-D array by partition, not a full sort."""
+    x = np.asarray(x).ravel()
+    pos = (x.size - 1) * q / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, x.size - 1)
+    part = np.partition(x, [lo, hi])
+    return float(part[lo] + (pos - lo) * (float(part[hi]) - float(part[lo])))

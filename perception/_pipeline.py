@@ -23,7 +23,7 @@ import numpy as np
 
 from perception._edges import top_edge_points
 from perception._fit import canonical_params, fit_superellipses
-from perception._heightmap import build_heightmap, points_to_cells
+from perception._heightmap import build_heightmap, percentile_linear, points_to_cells
 from perception._plane import fit_shelf_plane
 from perception._points import depth_to_points, organized_outlier_mask, validate_inputs
 from perception._segment import segment_heightmap
@@ -85,19 +85,19 @@ def _canonical_world(sq_plane, plane):
     return Superellipse(a, b, sq_plane.eps, (float(c[0]), float(c[1])), th)
 
 
-def _top_face(region, hm, hfill, params, noise):
-    """Top height and top-face mask (hole-filled, height-map crop) of one segment."""
+def _top_face(reg, crop, hm, hfill, params, noise):
+    """Top height and top-face mask (hole-filled, height-map crop) of one segment.
+
+    ``reg`` is the segment's mask on the height-map crop ``crop`` (a pair of slices) that
+    holds it with a margin of two cells.
+    """
     import cv2
 
-    rows, cols = np.nonzero(region)
-    r0, r1 = max(rows.min() - 2, 0), min(rows.max() + 3, region.shape[0])
-    c0, c1 = max(cols.min() - 2, 0), min(cols.max() + 3, region.shape[1])
-    reg = region[r0:r1, c0:c1]
-    hts = hfill[r0:r1, c0:c1]
-    valid_h = hts[reg & np.isfinite(hm.height[r0:r1, c0:c1])]
+    hts = hfill[crop]
+    valid_h = hts[reg & np.isfinite(hm.height[crop])]
     if valid_h.size == 0:
         valid_h = hts[reg]
-    h_top = float(np.percentile(valid_h, 95))
+    h_top = percentile_linear(valid_h, 95)
     band = max(params.top_band, 6.0 * noise)
     top = (reg & (hts >= h_top - band)).astype(np.uint8)
     n_cc, cc, stats, _ = cv2.connectedComponentsWithStats(top, connectivity=8)
@@ -107,7 +107,72 @@ def _top_face(region, hm, hfill, params, noise):
     contours, _ = cv2.findContours(top, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     filled = np.zeros_like(top)
     cv2.drawContours(filled, contours, -1, 1, thickness=-1)
-    return h_top, band, filled > 0, (r0, c0)
+    return h_top, band, filled > 0, (crop[0].start, crop[1].start)
+
+
+def _grown(sl, margin, size):
+    """A pair of slices grown by ``margin`` cells, clipped to ``size`` (rows, cols)."""
+    return tuple(
+        slice(max(s.start - margin, 0), min(s.stop + margin, n))
+        for s, n in zip(sl, size, strict=True)
+    )
+
+
+def _boundary(sq, n):
+    """``n`` points on (to micrometres) a superellipse, near-uniform in arc length, (n, 2).
+
+    The signed-power parametrization is sampled densely (256 points) and the polyline is
+    resampled at equal arc length: cheaper than :meth:`Superellipse.sample_boundary`'s 2048
+    projected rays, and straight box sides, where the parametrization leaves gaps, are exact.
+    """
+    loc = _param_points(sq, np.linspace(-np.pi, np.pi, 257))
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(loc, axis=0).T))])
+    t = np.arange(n) * (s[-1] / n)
+    loc = np.stack([np.interp(t, s, loc[:, 0]), np.interp(t, s, loc[:, 1])], -1)
+    return loc @ sq.rotation.T + sq.position
+
+
+def _param_points(sq, w):
+    c, s = np.cos(w), np.sin(w)
+    # sin(pi) = 1e-16 would become 1e-16^eps (0.16 for a box): exact zeros on the axes.
+    c[np.abs(c) < 1e-12] = 0.0
+    s[np.abs(s) < 1e-12] = 0.0
+    return np.stack(
+        [sq.a * np.sign(c) * np.abs(c) ** sq.eps, sq.b * np.sign(s) * np.abs(s) ** sq.eps], -1
+    )
+
+
+def _region_iou(sq, top_mask, top_origin, hm):
+    """IoU of the fitted footprint with the observed top face, on the height-map cells.
+
+    Cells are inside when ``|u/a|^(2/eps) + |v/b|^(2/eps) <= 1`` (the gauge test without
+    its root); only cells in the footprint's bounding box are tested.
+    """
+    h, w = top_mask.shape
+    # The rotated local box [-a, a] x [-b, b] holds the shape (cheaper than ``sq.bounds()``).
+    half = np.abs(sq.rotation) @ sq.axes
+    lo, hi = sq.position - half, sq.position + half
+    res = hm.resolution
+    c_lo = max(int(np.floor((lo[0] - hm.u0) / res - 0.5)) - top_origin[1], 0)
+    c_hi = min(int(np.ceil((hi[0] - hm.u0) / res - 0.5)) - top_origin[1] + 1, w)
+    r_lo = max(int(np.floor((lo[1] - hm.v0) / res - 0.5)) - top_origin[0], 0)
+    r_hi = min(int(np.ceil((hi[1] - hm.v0) / res - 0.5)) - top_origin[0] + 1, h)
+    n_top = int(np.count_nonzero(top_mask))
+    if c_hi <= c_lo or r_hi <= r_lo:
+        return 0.0
+    u = hm.u0 + (np.arange(c_lo, c_hi) + top_origin[1] + 0.5) * res - sq.center[0]
+    v = hm.v0 + (np.arange(r_lo, r_hi) + top_origin[0] + 0.5) * res - sq.center[1]
+    c, s = np.cos(sq.theta), np.sin(sq.theta)
+    lu = np.abs(c * u[None, :] + s * v[:, None]) / sq.a
+    lv = np.abs(c * v[:, None] - s * u[None, :]) / sq.b
+    p = 2.0 / sq.eps
+    near = (lu <= 1.0) & (lv <= 1.0)
+    inside = np.zeros(lu.shape, bool)
+    inside[near] = lu[near] ** p + lv[near] ** p <= 1.0
+    n_in = int(np.count_nonzero(inside))
+    inter = int(np.count_nonzero(inside & top_mask[r_lo:r_hi, c_lo:c_hi]))
+    union = n_in + n_top - inter
+    return float(inter / union) if union else 0.0
 
 
 def _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0):
@@ -120,17 +185,12 @@ def _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0):
     ref = uv[reliable]
     cov_tol = max(_COVERAGE_TOL_MIN, _COVERAGE_TOL_CELLS * hm.resolution)
     if ref.size:
-        bnd = fit.sq.sample_boundary(64)
+        bnd = _boundary(fit.sq, 64)
         d2 = ((bnd[:, None, :] - ref[None, :, :]) ** 2).sum(-1).min(axis=1)
         coverage = float(np.mean(d2 <= cov_tol**2))
     else:
         coverage = 0.0
-    # Region IoU on the crop: fitted footprint vs the observed (hole-filled) top face.
-    gr, gc = np.mgrid[0 : top_mask.shape[0], 0 : top_mask.shape[1]]
-    cells = hm.cell_to_plane(gc.ravel() + top_origin[1], gr.ravel() + top_origin[0])
-    inside = (fit.sq.gauge(cells) <= 1.0).reshape(top_mask.shape)
-    union = np.logical_or(inside, top_mask).sum()
-    iou = float(np.logical_and(inside, top_mask).sum() / union) if union else 0.0
+    iou = _region_iou(fit.sq, top_mask, top_origin, hm)
     # What the sensor noise alone explains is not a poor fit.
     if rms > max(params.rms_max, 2.0 * noise):
         reasons.append("rms")
@@ -201,43 +261,36 @@ def fit_objects(labels, hm, hfill, plane, depth, K, T, params, pixel_label, heig
         ``(label, sq, height, quality, contour_world, reliable)``; segments without a usable
         outline are left out.
     """
+    from scipy.ndimage import find_objects
+
     n_lab = int(labels.max())
     if n_lab == 0:
         return []
     hh, ww = pixel_label.shape
-    flat = pixel_label.ravel()
-    pix = np.flatnonzero(flat > 0)
-    lab_px = flat[pix].astype(np.intp)
-    r_px, c_px = pix // ww, pix % ww
-    big = np.iinfo(np.int64).max
-    rmin = np.full(n_lab + 1, big)
-    cmin = np.full(n_lab + 1, big)
-    rmax = np.full(n_lab + 1, -1)
-    cmax = np.full(n_lab + 1, -1)
-    np.minimum.at(rmin, lab_px, r_px)
-    np.minimum.at(cmin, lab_px, c_px)
-    np.maximum.at(rmax, lab_px, r_px)
-    np.maximum.at(cmax, lab_px, c_px)
+    # Bounding boxes of every segment, in the height map and in the image, in one pass each.
+    cell_boxes = find_objects(labels, max_label=n_lab)
+    pixel_boxes = find_objects(pixel_label, max_label=n_lab)
     tol = max(0.004, 3.0 * noise)
     todo = []
     for k in range(1, n_lab + 1):
-        region = labels == k
-        if rmax[k] < 0 or not region.any():
+        if cell_boxes[k - 1] is None or pixel_boxes[k - 1] is None:
             continue
-        top = _top_face(region, hm, hfill, params, noise)
+        crop = _grown(cell_boxes[k - 1], 2, labels.shape)
+        top = _top_face(labels[crop] == k, crop, hm, hfill, params, noise)
         if top is None:
             continue
         h_top, band, top_mask, top_origin = top
-        r0, r1 = max(rmin[k] - 1, 0), min(rmax[k] + 2, hh)
-        c0, c1 = max(cmin[k] - 1, 0), min(cmax[k] + 2, ww)
-        own = pixel_label[r0:r1, c0:c1] == k
-        member = _clean_member(own & (heights_img[r0:r1, c0:c1] >= h_top - band))
+        pcrop = _grown(pixel_boxes[k - 1], 1, (hh, ww))
+        r0, c0 = pcrop[0].start, pcrop[1].start
+        own = pixel_label[pcrop] == k
+        hts = heights_img[pcrop]
+        member = _clean_member(own & (hts >= h_top - band))
         uv, occluded = top_edge_points(member, own, (r0, c0), depth, heights_img, K, T, plane, tol)
         if len(uv) < 8:
             continue
         # The height map keeps the highest point per cell (biased up by noise): the object's
         # height is the median over its top-face pixels instead.
-        h_face = heights_img[r0:r1, c0:c1][member & own]
+        h_face = hts[member & own]
         if np.isfinite(h_face).any():
             h_top = float(np.nanmedian(h_face))
         w = np.where(occluded, params.occluded_weight, 1.0)

@@ -11,30 +11,58 @@ __all__ = ["fit_shelf_plane"]
 _MAX_PLANES = 4
 
 
+_REFINE_POINTS = 20000
+
+
 def _refine(points, normal, offset, threshold):
     """Total-least-squares plane through the points within ``threshold``, to a fixed point.
 
     Iterating until the inlier set stops changing also makes the result independent of which
-    RANSAC sample won (Open3D's RANSAC is multi-threaded, so not bit-reproducible).
+    RANSAC sample won (Open3D's RANSAC is multi-threaded, so not bit-reproducible). The
+    iteration runs on an evenly strided subset of at most 20 000 points (a plane has three
+    parameters; more points only cost time); one last total-least-squares step then uses all
+    inliers.
+
+    Returns
+    -------
+    normal : ndarray, shape (3,)
+    offset : float
+    inl : ndarray, shape (n,), bool
+        Inliers among all points.
+    r : ndarray, shape (n,)
+        Signed distances of all points.
+    sub_inl_r : ndarray
+        Signed distances of the subset's inliers (for the noise estimate).
     """
+    step = max(1, int(np.ceil(len(points) / _REFINE_POINTS)))
+    sub = points[::step]
     prev = None
     for _ in range(8):
-        r = points @ normal + offset
-        inl = np.abs(r) < threshold
+        inl = np.abs(sub @ normal + offset) < threshold
         if inl.sum() < 3 or (prev is not None and np.array_equal(inl, prev)):
             break
         prev = inl
-        q = points[inl]
-        c = q.mean(axis=0)
-        # Smallest singular vector of the centred inliers (3x3 scatter: cheap for any n).
-        _, vecs = np.linalg.eigh((q - c).T @ (q - c))
-        n_new = vecs[:, 0]
-        if n_new @ normal < 0:
-            n_new = -n_new
-        normal, offset = n_new, -float(n_new @ c)
+        normal, offset = _tls(sub[inl], normal)
     r = points @ normal + offset
     inl = np.abs(r) < threshold
-    return normal, offset, inl, r
+    if inl.sum() >= 3:
+        normal, offset = _tls(points[inl], normal)
+        r = points @ normal + offset
+        inl = np.abs(r) < threshold
+    r_sub = r[::step]
+    return normal, offset, inl, r, r_sub[np.abs(r_sub) < threshold]
+
+
+def _tls(q, normal):
+    """Plane through ``q`` (smallest eigenvector of the 3x3 scatter), oriented like ``normal``."""
+    c = q.mean(axis=0)
+    # Scatter as q^T q - n c c^T: no centred copy of q (metre coordinates, float64: the
+    # cancellation costs ~1e-16 m^2 per point against a noise variance of >= 1e-9 m^2).
+    _, vecs = np.linalg.eigh(q.T @ q - len(q) * np.outer(c, c))
+    n_new = vecs[:, 0]
+    if n_new @ normal < 0:
+        n_new = -n_new
+    return n_new, -float(n_new @ c)
 
 
 def fit_shelf_plane(points, camera_origin, params, rng=None):
@@ -73,11 +101,12 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         # then runs on the points near the highest peak, where the inlier ratio is high (on a
         # cluttered shelf the board can be a fifth of the image, walls and sides the rest).
         z = points @ up
-        bins = np.arange(z.min(), z.max() + 0.01, 0.005)
-        if bins.size > 2:
-            hist, edges = np.histogram(z, bins=bins)
+        z_lo = float(z.min())
+        if float(z.max()) - z_lo > 0.01:
+            # 5 mm bins from the lowest point (bincount: np.histogram sorts the data).
+            hist = np.bincount(((z - z_lo) / 0.005).astype(np.int64))
             k = int(np.argmax(hist))
-            z0 = 0.5 * (edges[k] + edges[k + 1])
+            z0 = z_lo + 0.005 * (k + 0.5)
             near = np.abs(z - z0) < 0.02
             if near.sum() >= 50:
                 pool = points[near]
@@ -110,9 +139,10 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         remaining[idx[inliers]] = False
     else:
         return None
-    normal, offset, inl, r = _refine(points, normal, offset, params.plane_threshold)
-    # Robust noise level of the shelf points (MAD), used for the object-height threshold.
-    sigma = float(1.4826 * np.median(np.abs(r[inl] - np.median(r[inl])))) if inl.any() else 0.0
+    normal, offset, inl, r, r_in = _refine(points, normal, offset, params.plane_threshold)
+    # Robust noise level of the shelf points (MAD, on the refinement subset), used for the
+    # object-height threshold.
+    sigma = float(1.4826 * np.median(np.abs(r_in - np.median(r_in)))) if r_in.size else 0.0
     ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = ref - (ref @ normal) * normal
     e1 /= np.linalg.norm(e1)

@@ -108,6 +108,30 @@ def depth_to_points(depth, K, T):
 
 
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+# Knuth's 19-comparator sorting network for 8 inputs, in parallel layers.
+_SORT8 = (
+    ((0, 2), (1, 3), (4, 6), (5, 7)),
+    ((0, 4), (1, 5), (2, 6), (3, 7)),
+    ((0, 1), (2, 3), (4, 5), (6, 7)),
+    ((2, 4), (3, 5)),
+    ((1, 4), (3, 6)),
+    ((1, 2), (3, 4), (5, 6)),
+)
+
+
+def _smallest_rows(d, m):
+    """The ``m`` smallest of 8 rows, element-wise, sorted: shape (8, n) -> (m, n).
+
+    A sorting network of element-wise min/max over whole rows: a few vector operations,
+    where ``np.partition(axis=0)`` on short columns pays a per-column cost (5x slower here).
+    """
+    rows = list(d)
+    for layer in _SORT8:
+        for i, j in layer:
+            lo = np.minimum(rows[i], rows[j])
+            rows[j] = np.maximum(rows[i], rows[j])
+            rows[i] = lo
+    return np.stack(rows[:m])
 
 
 def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=4, std_ratio=3.0):
@@ -148,24 +172,33 @@ def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=
     pix = pixel[idx]
     rows, cols = pix // w, pix % w
     r0, c0 = rows.min(), cols.min()
-    grid = np.full((rows.max() - r0 + 3, cols.max() - c0 + 3, 3), np.nan)
-    rr, cc = rows - r0 + 1, cols - c0 + 1
-    p = points[idx]
-    grid[rr, cc] = p
-    dist = np.empty((idx.size, 8))
-    for k, (dr, dc) in enumerate(_NEIGHBOURS):
-        dist[:, k] = np.linalg.norm(grid[rr + dr, cc + dc] - p, axis=1)
-    dist[np.isnan(dist)] = np.inf
+    gw = cols.max() - c0 + 3
+    gh = rows.max() - r0 + 3
+    # Flat, padded grids of the selected points (relative to the camera, float32: micrometre
+    # precision at shelf range), read back for all 8 neighbours with one gather per axis.
+    flat = (rows - r0 + 1) * gw + (cols - c0 + 1)
+    p = (points[idx] - origin).astype(np.float32)
+    nb = flat[None, :] + np.array([dr * gw + dc for dr, dc in _NEIGHBOURS])[:, None]
+    d2 = np.zeros(nb.shape, np.float32)
+    grid = np.empty(gh * gw, np.float32)
+    for k in range(3):
+        grid.fill(np.nan)
+        grid[flat] = p[:, k]
+        dk = grid.take(nb) - p[:, k]
+        d2 += dk * dk
+    d2[np.isnan(d2)] = np.inf
     m = max(1, min(int(n_neighbors), 8))
-    near = np.partition(dist, m - 1, axis=1)[:, :m]
-    n_finite = np.isfinite(near).sum(axis=1)
-    near = np.where(np.isfinite(near), near, 0.0).sum(axis=1) / np.maximum(n_finite, 1)
+    near = np.sqrt(_smallest_rows(d2, m))
+    finite_nb = np.isfinite(near)
+    n_finite = finite_nb.sum(axis=0)
+    near = np.where(finite_nb, near, 0.0).sum(axis=0) / np.maximum(n_finite, 1)
     near[n_finite < 2] = np.inf  # isolated pixels (no or one selected neighbour)
-    footprint = np.linalg.norm(p - origin, axis=1) / (0.5 * (K[0, 0] + K[1, 1]))
+    footprint = np.sqrt(np.einsum("nc,nc->n", p, p)) / (0.5 * (K[0, 0] + K[1, 1]))
     score = near / footprint
     finite = np.isfinite(score)
     if finite.sum() < 16:
         return keep
-    mu, sd = score[finite].mean(), score[finite].std()
+    sf = score[finite].astype(np.float64)
+    mu, sd = sf.mean(), sf.std()
     keep[idx[~finite | (score > mu + std_ratio * sd)]] = False
     return keep

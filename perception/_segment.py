@@ -20,9 +20,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from perception._heightmap import percentile_linear
+
 __all__ = ["segment_heightmap"]
 
 _LEVEL_FACTOR = 0.85
+_JUMP_SIGMAS = 2.5
 
 
 def _disk(r):
@@ -60,27 +63,32 @@ def _split_markers(dt, ratio, min_peak):
     levels = levels[levels >= min_peak]
     if levels.size == 0 or levels[-1] > min_peak:
         levels = np.append(levels, min_peak)
-    # Work on the cells that reach the lowest level only (raster order, so sorted).
+    # Work on the cells that reach the lowest level only (raster order, so sorted); each
+    # level only looks at its own cells (a small subset for the upper levels).
     cells = np.flatnonzero(dt.ravel() >= min_peak)
     vals = dt.ravel()[cells].astype(np.float64)  # same dtype as peaks: ufunc.at fast path
     flat_markers = markers.ravel()
-    prev_lab, prev = None, {}
+    prev_lab, prev_cells, prev = None, None, {}
     prev_t = np.inf
     n_mark = 0
     for t in levels:
         n, lab_img = cv2.connectedComponents((dt >= t).astype(np.uint8), connectivity=8)
-        lab = lab_img.ravel()[cells]
+        labr = lab_img.ravel()
+        above = vals >= t
+        cur_cells = cells[above]
+        lab = labr[cur_cells]
         # Only components born at this level need their peak: all their cells are in the ring.
-        ring = (vals >= t) & (vals < prev_t)
+        ring = above & (vals < prev_t)
         peaks = np.zeros(n)
-        np.maximum.at(peaks, lab[ring], vals[ring])
+        np.maximum.at(peaks, labr[cells[ring]], vals[ring])
         children = {}
         if prev_lab is not None and prev:
             # connectedComponents numbers labels in raster order of their first cell, so the
             # first cells are where the label exceeds every label before it.
             run = np.maximum.accumulate(prev_lab)
             first = np.flatnonzero(prev_lab > np.concatenate([[0], run[:-1]]))
-            for cid, par in zip(prev_lab[first].tolist(), lab[first].tolist(), strict=True):
+            parents = labr[prev_cells[first]]
+            for cid, par in zip(prev_lab[first].tolist(), parents.tolist(), strict=True):
                 children.setdefault(par, []).append(cid)
         cur = {}
         for k in range(1, n):
@@ -94,14 +102,14 @@ def _split_markers(dt, ratio, min_peak):
                 for c in strong:
                     if not prev[c][1]:
                         n_mark += 1
-                        flat_markers[cells[prev_lab == c]] = n_mark
+                        flat_markers[prev_cells[prev_lab == c]] = n_mark
                 split = True
             cur[k] = (max(prev[c][0] for c in kids), split)
-        prev_lab, prev, prev_t = lab, cur, t
+        prev_lab, prev_cells, prev, prev_t = lab, cur_cells, cur, t
     for k, (_pk, split) in prev.items():
         if not split:
             n_mark += 1
-            sel = cells[prev_lab == k]
+            sel = prev_cells[prev_lab == k]
             flat_markers[sel[flat_markers[sel] == 0]] = n_mark
     markers[:] = flat_markers.reshape(markers.shape)
     return full
@@ -116,20 +124,22 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
     nearest face; otherwise the fit, which keeps one top face, would drop an object.
     """
     import cv2
+    from scipy.ndimage import find_objects
 
     out = regions.copy()
-    next_id = int(regions.max()) + 1
-    for k in range(1, int(regions.max()) + 1):
-        rows, cols = np.nonzero(regions == k)
-        if rows.size < 2 * min_cells:
+    n_reg = int(regions.max())
+    next_id = n_reg + 1
+    sizes = np.bincount(regions.ravel(), minlength=n_reg + 1)
+    for k, box in enumerate(find_objects(regions, max_label=n_reg), start=1):
+        if box is None or sizes[k] < 2 * min_cells:
             continue
-        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        (r0, r1), (c0, c1) = (box[0].start, box[0].stop), (box[1].start, box[1].stop)
         reg = regions[r0:r1, c0:c1] == k
         h = hfill[r0:r1, c0:c1]
         known = reg & valid[r0:r1, c0:c1]
         if not known.any():
             continue
-        h_top = float(np.percentile(h[known], 95))
+        h_top = percentile_linear(h[known], 95)
         face = (reg & (h >= h_top - band)).astype(np.uint8)
         n, lab, stats, _ = cv2.connectedComponentsWithStats(face, connectivity=8)
         big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_cells) + 1
@@ -214,7 +224,10 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     hmed = cv2.medianBlur(hfill, 5)
     hmax = cv2.dilate(np.where(mask > 0, hmed, -big).astype(np.float32), _disk(1))
     hmin = cv2.erode(np.where(mask > 0, hmed, big).astype(np.float32), _disk(1))
-    jump_thr = max(params.height_jump, 6.0 * noise_sigma)
+    # The 5x5 median leaves about a quarter of the per-cell noise (measured: 99.9 % of the
+    # 3x3 ranges on flat tops below 3.6 mm at sigma = 2 mm), so 2.5 sigma still clears it;
+    # 6 sigma (12 mm) merged touching objects with an 8.8 mm step.
+    jump_thr = max(params.height_jump, _JUMP_SIGMAS * noise_sigma)
     # Steps between touching objects lie inside the blob and run in lines; the ring of side
     # points along a blob's rim and lone noisy cells are neither, and would only thin the
     # blob (making false necks): keep jumps away from the rim and in components of 4+ cells.

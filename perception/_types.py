@@ -59,13 +59,16 @@ class PerceptionParams:
     min_core_radius : float
         Distance-transform maxima below this (m) do not seed segments.
     height_jump : float
-        A height step larger than this between neighbouring cells separates two objects.
+        A height step larger than ``max(height_jump, 2.5 sigma)`` between neighbouring cells
+        of the (5x5 median-filtered) height map separates two objects (``sigma``: the
+        measured height noise of the shelf).
     top_band : float
         Cells within ``max(top_band, 6 sigma)`` of an object's top height form its top face
-        (the fitted footprint); keep it equal to ``height_jump`` so that touching objects
+        (the fitted footprint); keep it at least ``height_jump`` so that touching objects
         differ either by a height step or in separate top faces.
     fit_loss : str
-        Robust loss of ``scipy.optimize.least_squares``.
+        Robust loss of the fit (one of ``scipy.optimize.least_squares``'s: ``linear``,
+        ``huber``, ``soft_l1``, ``cauchy``, ``arctan``).
     fit_scale : float
         Soft inlier scale of the robust loss (m).
     occluded_weight : float
@@ -104,7 +107,7 @@ class PerceptionParams:
     min_blob_area: float = 1.5e-4
     split_ratio: float = 0.6
     min_core_radius: float = 0.004
-    height_jump: float = 0.01
+    height_jump: float = 0.005
     top_band: float = 0.01
     fit_loss: str = "soft_l1"
     fit_scale: float = 0.0015

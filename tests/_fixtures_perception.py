@@ -75,3 +75,48 @@ SCENES = {
     "occluded": _occluded,
     "empty": lambda: [],
 }
+
+
+# Bench scene 54 (robots generator) with sigma = 2 mm merged two objects 3.9 mm apart whose
+# tops differ by 8.8 mm: the camera and the nine footprints of that scene, rendered
+# analytically (29-33 cm tall prisms on a board at z = 0).
+SCENE54_K = np.array([[415.69219382, 0.0, 320.0], [0.0, 415.69219382, 239.0], [0.0, 0.0, 1.0]])
+SCENE54_T = np.array(
+    [
+        [2.18686317e-07, 9.35886139e-01, -3.52302618e-01, 5.55002391e-01],
+        [1.0, -1.13040060e-07, 3.20445225e-07, -1.20001622e-01],
+        [2.60075935e-07, -3.52302618e-01, -9.35886139e-01, 8.69994640e-01],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+SCENE54_SHELF = ((0.0, -0.27), (0.455, 0.03))
+
+
+# Rows (a, b, eps, x, y, theta, height); objects 2 and 3 are the pair that merged.
+SCENE54_ROWS = (
+    (0.032225, 0.010556, 0.463723, 0.094539, -0.213376, -0.281013, 0.33),
+    (0.028214, 0.048159, 0.05, 0.275694, -0.056485, 2.71183, 0.307894),
+    (0.029335, 0.044227, 0.639909, 0.185438, -0.071048, 2.032655, 0.289781),
+    (0.026016, 0.025776, 0.718141, 0.126276, -0.117661, 0.82031, 0.298573),
+    (0.038624, 0.049672, 0.415095, 0.348434, -0.168432, -1.067222, 0.272623),
+    (0.025382, 0.025382, 1.0, 0.159892, -0.011452, 3e-06, 0.290774),
+    (0.038233, 0.032191, 1.314452, 0.181919, -0.153826, -2.64488, 0.262457),
+    (0.037187, 0.033697, 0.212896, 0.369203, -0.012206, -2.998222, 0.266001),
+    (0.039661, 0.026333, 0.05, 0.184477, -0.216584, 3.085679, 0.282887),
+)
+
+
+@functools.cache
+def scene54_render():
+    """The prisms of bench scene 54 and their clean depth image from its camera."""
+    prisms = [Prism(Superellipse(r[0], r[1], r[2], (r[3], r[4]), r[5]), r[6]) for r in SCENE54_ROWS]
+    depth = render_prisms(
+        prisms,
+        SCENE54_K,
+        SCENE54_T,
+        640,
+        480,
+        shelf_lower=SCENE54_SHELF[0],
+        shelf_upper=SCENE54_SHELF[1],
+    )
+    return prisms, depth

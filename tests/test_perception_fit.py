@@ -5,7 +5,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from perception import canonical_params, eps_from_area_ratio, fit_superellipse, footprint_iou
+from perception import (
+    canonical_params,
+    eps_from_area_ratio,
+    fit_superellipse,
+    fit_superellipses,
+    footprint_iou,
+)
 from perception._metrics import angle_error
 from retrieval.geometry import Superellipse
 
@@ -95,3 +101,100 @@ def test_degenerate_sliver_outline_does_not_raise_regression():
     pts = np.column_stack([x, np.full_like(x, -0.12)])
     res = fit_superellipse(pts)
     assert np.all(np.isfinite(res.sq.axes))
+
+
+def _outline_set(seed=0):
+    """Noisy outlines over eps in [0.1, 1.9] and aspects 1..5, with a few low-weight points."""
+    rng = np.random.default_rng(seed)
+    pts, wts, truths = [], [], []
+    for eps in (0.1, 0.5, 1.0, 1.5, 1.9):
+        for aspect in (1.0, 2.0, 5.0):
+            t = Superellipse(
+                0.04, 0.04 / aspect, eps, tuple(rng.uniform(-0.2, 0.2, 2)), rng.uniform(-3, 3)
+            )
+            n = int(rng.integers(60, 161))
+            p = t.sample_boundary(n) + rng.normal(0, 0.0003, (n, 2))
+            w = np.where(rng.random(n) < 0.1, 0.05, 1.0)
+            pts.append(p)
+            wts.append(w)
+            truths.append(t)
+    return pts, wts, truths
+
+
+def test_batched_fit_equals_per_object_fits():
+    pts, wts, _ = _outline_set()
+    batched = fit_superellipses(pts, wts)
+    for p, w, b in zip(pts, wts, batched, strict=True):
+        one = fit_superellipse(p, w)
+        # Same problem, same iteration: only the batched linear algebra's round-off differs.
+        np.testing.assert_allclose(b.sq.center, one.sq.center, atol=1e-7)
+        np.testing.assert_allclose(b.sq.axes, one.sq.axes, atol=1e-7)
+        assert abs(b.sq.eps - one.sq.eps) < 1e-5
+        assert np.degrees(angle_error(b.sq.theta, one.sq.theta)) < 1e-3 or b.sq.a - b.sq.b < 1e-4
+        assert b.success == one.success
+        np.testing.assert_allclose(b.residuals, one.residuals, atol=1e-8)
+
+
+def test_batched_lm_matches_scipy_trf_reference():
+    """The batched Levenberg-Marquardt minimizes the same robust cost as least_squares."""
+    pts, wts, truths = _outline_set(seed=1)
+    batched = fit_superellipses(pts, wts)
+    for p, w, b, t in zip(pts, wts, batched, truths, strict=True):
+        ref = fit_superellipse(p, w, method="trf")
+        assert b.success
+        assert b.cost <= ref.cost * 1.01, (b.cost, ref.cost)
+        assert np.linalg.norm(np.subtract(b.sq.center, ref.sq.center)) < 0.1e-3
+        assert footprint_iou(b.sq, ref.sq) > 0.99
+        assert footprint_iou(b.sq, t) > 0.97
+
+
+def test_fit_superellipses_empty_and_mismatched_input():
+    assert fit_superellipses([]) == []
+    with pytest.raises(ValueError):
+        fit_superellipses([np.zeros((10, 2))], [np.ones(10), np.ones(10)])
+    with pytest.raises(ValueError, match="method"):
+        fit_superellipse(np.zeros((10, 2)), method="nope")
+
+
+@pytest.mark.parametrize("loss", ["linear", "huber", "soft_l1", "cauchy", "arctan"])
+def test_robust_rho_derivative_matches_finite_difference(loss):
+    from perception._lm import robust_rho
+
+    z = np.linspace(0.01, 9.0, 50)
+    rho, drho = robust_rho(z, loss)
+    h = 1e-6
+    fd = (robust_rho(z + h, loss)[0] - robust_rho(z - h, loss)[0]) / (2 * h)
+    np.testing.assert_allclose(drho, fd, rtol=1e-5, atol=1e-8)
+    assert np.all(rho >= 0) and np.all(np.diff(rho) > 0)
+
+
+def test_lm_jacobian_matches_finite_difference():
+    from perception._fit import _residuals, _terms
+
+    rng = np.random.default_rng(4)
+    x = np.array([0.01, -0.02, 0.4, np.log(0.03), np.log(0.012), 0.3])
+    pts = rng.uniform(-0.05, 0.05, (40, 2))
+    sw = rng.uniform(0.2, 1.0, 40)
+    r, J = _terms(x[None], pts[None], sw[None])
+    np.testing.assert_allclose(r[0], _residuals(x, pts, sw))
+    # The analytic Jacobian is Gauss-Newton (h held fixed): exact on the curve, so compare
+    # at points on the current curve.
+    eps = 0.05 + 1.9 / (1 + np.exp(-0.3))
+    on = Superellipse(0.03, 0.012, eps, (0.01, -0.02), 0.4)
+    pts = on.sample_boundary(40)
+    _, J = _terms(x[None], pts[None], sw[None])
+    fd = np.empty((40, 6))
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = 1e-7
+        fd[:, k] = (_residuals(x + d, pts, sw) - _residuals(x - d, pts, sw)) / 2e-7
+    np.testing.assert_allclose(J[0].T, fd, rtol=1e-4, atol=1e-7)
+
+
+def test_box_eps_at_bound_converges_regression():
+    """With the exponent parameter unbounded, box outlines crept towards eps -> 0.05 for the
+    whole iteration budget (reported as not converged); it is held at its bound now."""
+    t = Superellipse(0.04, 0.025, 0.05, (0.1, 0.0), 0.2)
+    res = fit_superellipse(t.sample_boundary(160))
+    assert res.success
+    assert abs(res.sq.eps - 0.05) < 1e-3 and footprint_iou(res.sq, t) > 0.995

@@ -15,7 +15,16 @@ from perception import (
 )
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
-from tests._fixtures_perception import SCENES, K, T, cached_render, render
+from tests._fixtures_perception import (
+    SCENE54_K,
+    SCENE54_T,
+    SCENES,
+    K,
+    T,
+    cached_render,
+    render,
+    scene54_render,
+)
 
 
 def _errors(key, depth, params=None):
@@ -185,3 +194,64 @@ def test_no_plane_in_view_is_a_typed_result():
     d[0, 0] = 1.0  # one valid pixel: not "all missing", but far too little for a plane
     res = perceive(d, K, T)
     assert res.status == "no_plane" and res.objects == ()
+
+
+def test_touching_objects_with_8mm_height_step_not_merged_regression():
+    """Bench scene 54 at sigma = 2 mm: two objects 3.9 mm apart whose tops differ by 8.8 mm
+    merged into one blob (flagged shape_mismatch, one object lost): the height-jump
+    threshold was 6 sigma = 12 mm. Steps are now cut at 2.5 sigma of the median-filtered map.
+    """
+    prisms, clean = scene54_render()
+    truths = [p.footprint for p in prisms]
+    depth = add_depth_noise(clean, 0.002, 0.0, np.random.default_rng(3))
+    res = perceive(depth, SCENE54_K, SCENE54_T)
+    pairs = dict(match_objects(truths, res.superellipses))
+    assert 2 in pairs and 3 in pairs and pairs[2] != pairs[3]
+    assert len(res.objects) == len(truths)
+    # The board of this replica ends behind the tall objects (the simulator has a back wall):
+    # half of each far outline has no outside pixel, so a fit is accurate or flagged.
+    for ti in (2, 3):
+        obj = res.objects[pairs[ti]]
+        e = object_errors(truths[ti], obj.sq)
+        assert obj.quality.flagged or (e["center"] < 2e-3 and e["iou"] > 0.9), (ti, e)
+    e2 = object_errors(truths[2], res.objects[pairs[2]].sq)
+    assert e2["center"] < 1e-3 and e2["iou"] > 0.95
+
+
+def test_sorting_network_sorts_every_binary_input():
+    # 0-1 principle: a comparator network sorting all 2^8 binary inputs sorts every input.
+    from perception._points import _smallest_rows
+
+    bits = ((np.arange(256)[None, :] >> np.arange(8)[:, None]) & 1).astype(float)
+    np.testing.assert_array_equal(_smallest_rows(bits, 8), np.sort(bits, axis=0))
+    rng = np.random.default_rng(0)
+    d = rng.random((8, 500))
+    d[rng.random((8, 500)) < 0.3] = np.inf
+    np.testing.assert_array_equal(_smallest_rows(d, 4), np.sort(d, axis=0)[:4])
+
+
+@pytest.mark.parametrize("eps", [0.05, 0.1, 0.7, 1.0, 1.9])
+def test_quality_boundary_samples_match_sample_boundary_regression(eps):
+    """sin(pi) = 1e-16 raised to a box's eps is 0.16, not 0: the fast boundary sampler
+    started 6 mm off the axis and flipped a coverage flag."""
+    from perception._pipeline import _boundary
+
+    sq = Superellipse(0.048, 0.037, eps, (0.15, -0.21), -0.085)
+    np.testing.assert_allclose(_boundary(sq, 64), sq.sample_boundary(64), atol=2e-5)
+
+
+@pytest.mark.parametrize("eps", [0.1, 0.8, 1.9])
+def test_region_iou_equals_gauge_raster(eps):
+    from perception._pipeline import _region_iou
+    from perception._types import HeightMap
+
+    sq = Superellipse(0.03, 0.011, eps, (0.012, -0.004), 0.7)
+    hm = HeightMap(np.zeros((1, 1), np.float32), np.zeros((1, 1), np.int32), -0.05, -0.04, 0.001)
+    rows, cols = np.mgrid[0:80, 0:100]
+    inside = (sq.gauge(hm.cell_to_plane(cols.ravel(), rows.ravel())) <= 1).reshape(80, 100)
+    assert _region_iou(sq, inside, (0, 0), hm) == 1.0
+    shifted = np.roll(inside, 3, axis=1)
+    expected = np.sum(inside & shifted) / np.sum(inside | shifted)
+    assert abs(_region_iou(sq, shifted, (0, 0), hm) - expected) < 1e-12
+    # A crop offset is honoured: the same mask seen from a crop origin 5 rows down.
+    assert _region_iou(sq, inside[5:], (5, 0), hm) == 1.0
