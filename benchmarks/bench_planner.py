@@ -2,6 +2,11 @@
 
 Run: ``.venv/bin/python benchmarks/bench_planner.py [--repeats N] [--scenes a,b]``.
 Targets (issue 3): 2D full plan <= 10 ms, 3D <= 30 ms. The table names the slowest stage.
+
+``--baseline DIR`` also times a copy of the package (``DIR/retrieval``, e.g. the code before a
+change copied to /tmp) in the same run: per scene, a subprocess importing it from ``DIR`` and one
+importing the working tree alternate, and the table gives both medians and their ratio (on a
+shared, busy machine only such same-run ratios are comparable).
 """
 
 from __future__ import annotations
@@ -15,17 +20,13 @@ from retrieval.planning import BUILTIN_SCENARIOS, builtin_scenario, plan
 TARGET_MS = {2: 10.0, 3: 30.0}
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--scenes", default=",".join(BUILTIN_SCENARIOS))
-    args = ap.parse_args(argv)
+def _measure(names, repeats):
     rows = []
-    for name in args.scenes.split(","):
+    for name in names:
         scn = builtin_scenario(name)
         plan(scn)  # warm-up (imports, caches)
         totals, cpus, stages, status = [], [], {}, None
-        for _ in range(args.repeats):
+        for _ in range(repeats):
             t, c = time.perf_counter(), time.process_time()
             p = plan(scn)
             totals.append(time.perf_counter() - t)
@@ -49,6 +50,78 @@ def main(argv=None):
                 "stages": med,
             }
         )
+    return rows
+
+
+def _subprocess_rows(name, repeats, src):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join([src, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    out = subprocess.run(
+        [sys.executable, __file__, "--scenes", name, "--repeats", str(repeats), "--emit-json"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _compare(names, repeats, baseline):
+    import os
+
+    print(f"baseline {baseline} vs working tree, {repeats} repeats, alternating per scene")
+    print(
+        f"{'scene':18s} {'base ms':>8s} {'new ms':>8s} {'ratio':>6s} {'base cpu':>9s}"
+        f" {'new cpu':>8s} {'ratio':>6s} {'load':>5s}  new slowest stage"
+    )
+    for name in names:
+        load = os.getloadavg()[0]
+        (b,) = _subprocess_rows(name, repeats, os.path.abspath(baseline))
+        (n,) = _subprocess_rows(name, repeats, None)
+        if b["package"] == n["package"]:
+            raise SystemExit(f"--baseline {baseline}: the same package was imported twice")
+        print(
+            f"{name:18s} {b['total']:8.1f} {n['total']:8.1f} {n['total'] / b['total']:6.2f}"
+            f" {b['cpu']:9.1f} {n['cpu']:8.1f} {n['cpu'] / b['cpu']:6.2f} {load:5.1f}"
+            f"  {n['slow']} ({n['stages'][n['slow']]:.1f} ms)"
+            f" status base {b['status']}, new {n['status']}"
+        )
+        keys = sorted(set(b["stages"]) | set(n["stages"]))
+        print(
+            "   stage ms base/new: "
+            + ", ".join(
+                f"{k} {b['stages'].get(k, 0.0):.1f}/{n['stages'].get(k, 0.0):.1f}" for k in keys
+            )
+        )
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scenes", default=",".join(BUILTIN_SCENARIOS))
+    ap.add_argument("--baseline", metavar="DIR", help="directory holding a baseline retrieval/")
+    ap.add_argument("--emit-json", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    names = args.scenes.split(",")
+    if args.baseline:
+        _compare(names, args.repeats, args.baseline)
+        return
+    rows = _measure(names, args.repeats)
+    if args.emit_json:
+        import json
+
+        import retrieval
+
+        for r in rows:
+            r["package"] = retrieval.__file__
+        print(json.dumps(rows))
+        return
     import os
 
     print(

@@ -91,6 +91,12 @@ def body_clearances(robot, obstacles, poses, dim):
     Overlapping pairs give 0. Pairs far apart (bounding-sphere gap above the nearest candidate)
     are filled with that lower bound instead of an exact query: the minimum per pose is exact.
     """
+    return _body_clearances(robot, obstacles, poses, dim)
+
+
+def _body_clearances(robot, obstacles, poses, dim, tol=1e-8, lower=False):
+    """:func:`body_clearances` with GJK accuracy ``tol`` (relative to each pair's size);
+    ``lower``: return GJK's certified lower bounds instead of its upper bounds."""
     P = np.asarray(poses, float)
     n, m = len(P), len(obstacles)
     if m == 0:
@@ -107,8 +113,8 @@ def body_clearances(robot, obstacles, poses, dim):
     if ip.size:
         R = pose_rotations(P[ip], dim)
         body = SQArray.at_poses(robot, pos[ip], R)
-        res = distances(body, obs.take(io))
-        out[ip, io] = res.distance
+        res = distances(body, obs.take(io), tol=tol)
+        out[ip, io] = np.maximum(res.distance - res.gap, 0.0) if lower else res.distance
     return out
 
 
@@ -117,8 +123,9 @@ class PathCheck:
     """Outcome of :func:`check_path`. ``reason`` is None when ``ok``.
 
     ``min_body_clearance`` and ``min_point_clearance`` are the minima over the densified poses,
-    exact to ``certified_tol`` (each is the smallest exactly evaluated value, and every pose not
-    evaluated exactly is certified to be no closer than that minus ``certified_tol``).
+    exact to ``certified_tol`` (each is the smallest exactly evaluated value, computed by GJK to
+    a tenth of ``certified_tol`` (body: its certified lower bound), and every pose not evaluated
+    exactly is certified to be no closer than that minus the remaining nine tenths).
     ``n_exact`` counts the poses whose body clearance was computed exactly.
     """
 
@@ -271,19 +278,28 @@ def check_path(
     stride = max(1, int(np.ceil(np.min(robot.axes) / max(max_step, 1e-12))))
     if scenario.obstacles:
         s_body = _motion_bound(D, dim, robot.bounding_radius)
+        # GJK needs to be accurate only to a tenth of the reported accuracy (the rest is the
+        # certification slack); the body values are GJK's certified lower bounds, so a pose is
+        # only ever judged free on a proven positive distance. Never tighter than 1e-8 relative.
+        size = max(
+            float(np.max(robot.axes)), max(float(np.max(o.axes)) for o in scenario.obstacles)
+        )
+        gjk_tol = max(1e-8, 0.1 * tol / size)
 
         def exact_body(idx):
-            return body_clearances(robot, scenario.obstacles, D[idx], dim).min(axis=1)
+            return _body_clearances(
+                robot, scenario.obstacles, D[idx], dim, tol=gjk_tol, lower=True
+            ).min(axis=1)
 
-        vals, lower = _certified_minimum(n, s_body, exact_body, tol, stride)
+        vals, lower = _certified_minimum(n, s_body, exact_body, 0.9 * tol, stride)
         min_body = float(np.nanmin(vals))
         s_pt = _motion_bound(D, dim, 0.0)
         obstacles = scenario.obstacles
 
         def exact_point(idx):
-            return _point_clearance(obstacles, D[idx, :dim])
+            return _point_clearance(obstacles, D[idx, :dim], tol=gjk_tol)
 
-        pvals, _ = _certified_minimum(n, s_pt, exact_point, tol, stride)
+        pvals, _ = _certified_minimum(n, s_pt, exact_point, 0.9 * tol, stride)
         min_point = float(np.nanmin(pvals))
         n_exact = int(np.sum(~np.isnan(vals)))
         collide = vals <= 0.0
@@ -307,7 +323,7 @@ def check_path(
     )
 
 
-def _point_clearance(obstacles, pts):
+def _point_clearance(obstacles, pts, tol=1e-8):
     """Distance from each point to the nearest obstacle, pruned by bounding spheres, shape (n,)."""
     S = SQArray.from_shapes(obstacles)
     radii = np.array([o.bounding_radius for o in obstacles])
@@ -316,7 +332,7 @@ def _point_clearance(obstacles, pts):
     need = gap - radii[None] <= np.min(gap, axis=1, keepdims=True)
     out = np.full(gap.shape, np.inf)
     ip, io = np.nonzero(need)
-    out[ip, io] = point_pair_distances(S.take(io), pts[ip])
+    out[ip, io] = point_pair_distances(S.take(io), pts[ip], tol=tol)
     return out.min(axis=1)
 
 

@@ -91,3 +91,50 @@ def test_bad_pose_array_is_named():
     with pytest.raises(ValidationError) as e:
         check_path(_scene([]), np.zeros((3, 2)))
     assert e.value.field == "poses"
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_fast_simplex_solvers_equal_the_generic_face_enumeration(dim):
+    """The check's GJK runs written-out 2D/3D closest-point solvers: same supporting faces and
+    points as the generic face-by-face code, also on degenerate simplices."""
+    from retrieval.geometry import _distance as D
+
+    def generic(W, active):
+        m, k, d = W.shape
+        best = np.full(m, np.inf)
+        v_best, mask_best = np.zeros((m, d)), np.zeros((m, k), bool)
+        for face in D._FACES[d]:
+            v, mask, valid = D._solve_face(W, face, active)
+            n2 = np.einsum("md,md->m", v, v)
+            better = valid & (n2 < best)
+            best = np.where(better, n2, best)
+            v_best = np.where(better[:, None], v, v_best)
+            mask_best = np.where(better[:, None], mask, mask_best)
+        return v_best, mask_best
+
+    rng = np.random.default_rng(dim)
+    for _ in range(20):
+        W = rng.normal(size=(300, dim + 1, dim)) * rng.uniform(0.01, 10.0)
+        W[:30, -1] = W[:30, -2]  # repeated point
+        W[30:60, 1] = 2.0 * W[30:60, 0]  # collinear with the origin
+        W[60:90, ..., -1] = 0.0  # flat simplex
+        active = rng.uniform(size=(300, dim + 1)) < 0.75
+        active[:, 0] = True
+        v1, a1 = generic(W, active)
+        v2, a2 = D._closest_on_simplex(W, active)
+        np.testing.assert_array_equal(a1, a2)
+        np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-12 * np.abs(W).max())
+
+
+def test_loose_gjk_minimum_stays_within_the_certified_tolerance():
+    """check_path runs GJK only to a tenth of its certified tolerance and uses GJK's lower
+    bounds: the reported minimum is within ``certified_tol`` of the tight brute force."""
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        scn = _random_scene(rng)
+        poses = [[0.1, 0.5, 0.0], [0.5, 0.5, 0.3], [0.9, 0.5, 0.0]]
+        chk = check_path(scn, poses)
+        D = densify(poses, 2)
+        exact = body_clearances(scn.robot, scn.obstacles, D, 2).min()
+        assert exact > 0
+        assert abs(chk.min_body_clearance - exact) <= chk.certified_tol

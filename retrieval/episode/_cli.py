@@ -73,9 +73,6 @@ def run(args: argparse.Namespace) -> int:
     video = None if args.no_video else (args.video or str(out / "episode.mp4"))
     json_out = args.json or str(out / "report.json")
     png_out = args.png or str(out / "figure.png")
-    for f in (video, json_out, png_out):
-        if f is not None:
-            Path(f).parent.mkdir(parents=True, exist_ok=True)
     rep = run_episode(
         scene,
         seed=args.seed,

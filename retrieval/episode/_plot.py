@@ -256,9 +256,28 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
     if len(P):
         ax.plot(P[:, 0], P[:, 1], color="tab:red", lw=1.4)
     fig.suptitle(title or scenario.name, fontsize=13)
-    fig.savefig(out, dpi=110)
+    _save_atomic(fig, out)
     plt.close(fig)
     return figure_info(plan, dg)
+
+
+def _save_atomic(fig, out):
+    """``fig.savefig`` through a temporary file in the same folder (no half-written figure)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, format=(out.suffix[1:] or "png"))
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def _grown(dg, obstacles):

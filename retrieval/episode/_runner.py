@@ -55,6 +55,9 @@ DEFAULT_SAFETY_MARGIN = 0.004
 # with the fitted shapes themselves, time limit) do not depend on the margin.
 MARGIN_RETRY_REASONS = ("passage_too_narrow", "no_path", "validation_failed")
 REFERENCE_TIME_LIMIT = 60.0  # seconds for the ground-truth feasibility plan
+# Seconds for each of the robot's own plans (one per margin tried): a robot that cannot find a
+# path in a minute on a ten-object shelf reports ``time_limit`` rather than stalling a batch.
+PLAN_TIME_LIMIT = 60.0
 
 MATCH_GATE = 0.03  # metres: a fitted centre farther than this from a true one is no match
 
@@ -534,7 +537,7 @@ def run_episode(
         schedule = [margin] if safety_margin is not None else [margin, margin / 2, 0.0]
         tried = []
         for m in dict.fromkeys(schedule):
-            plan = _plan(scn, m, **(planner_options or {}))
+            plan = _plan(scn, m, **{"time_limit": PLAN_TIME_LIMIT, **(planner_options or {})})
             tried.append({"margin": m, "status": plan.status, "reason": plan.reason})
             if plan.status == "success" or plan.reason not in MARGIN_RETRY_REASONS:
                 break

@@ -180,9 +180,152 @@ def _solve_face(W, face, active):
     return v, mask, valid
 
 
+def _closest_on_simplex_2d(W, active):
+    """:func:`_closest_on_simplex` for 2D simplices (3 slots), written out per face.
+
+    The same faces, formulas, thresholds and tie order as the generic code (vertex 0, edges
+    0-1 and 0-2, the triangle), with a fraction of its array operations: 2D GJK spends most of
+    its time here.
+    """
+    w0 = W[:, 0]
+    x0, y0 = w0[:, 0], w0[:, 1]
+    best = x0 * x0 + y0 * y0
+    v_best = w0.copy()
+    mask_best = np.zeros(active.shape, dtype=bool)
+    mask_best[:, 0] = True
+    E = W[:, 1:] - w0[:, None]  # (m, 2, 2): edges from the newest point
+    G = np.einsum("mid,mjd->mij", E, E)
+    rhs = -np.einsum("mid,md->mi", E, w0)
+    for j in (1, 2):
+        det = G[:, j - 1, j - 1]
+        x = rhs[:, j - 1] / np.where(det > 0, det, 1.0)
+        l0 = 1.0 - x
+        v = w0 + x[:, None] * E[:, j - 1]
+        valid = active[:, j] & (det > 1e-14 * (det + 1e-300)) & (l0 >= -1e-12) & (x >= -1e-12)
+        n2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
+        better = valid & (n2 < best)
+        if better.any():
+            best = np.where(better, n2, best)
+            v_best[better] = v[better]
+            mask_best[better] = False
+            mask_best[better, 0] = l0[better] > 1e-14
+            mask_best[better, j] = x[better] > 1e-14
+    a, b, c = G[:, 0, 0], G[:, 0, 1], G[:, 1, 1]
+    det = a * c - b * b
+    sd = np.where(np.abs(det) > 0, det, 1.0)
+    r0, r1 = rhs[:, 0], rhs[:, 1]
+    x1 = (c * r0 - b * r1) / sd
+    x2 = (a * r1 - b * r0) / sd
+    l0 = 1.0 - (x1 + x2)
+    scale = a + c + 1e-300
+    valid = (
+        active[:, 1]
+        & active[:, 2]
+        & (np.abs(det) > 1e-12 * scale**2)
+        & (l0 >= -1e-12)
+        & (x1 >= -1e-12)
+        & (x2 >= -1e-12)
+    )
+    v = w0 + x1[:, None] * E[:, 0] + x2[:, None] * E[:, 1]
+    n2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
+    better = valid & (n2 < best)
+    if better.any():
+        v_best[better] = v[better]
+        mask_best[better, 0] = l0[better] > 1e-14
+        mask_best[better, 1] = x1[better] > 1e-14
+        mask_best[better, 2] = x2[better] > 1e-14
+    return v_best, mask_best
+
+
+def _closest_on_simplex_3d(W, active):
+    """:func:`_closest_on_simplex` for 3D simplices (4 slots) with the Gram matrix shared.
+
+    The generic code rebuilds the edge vectors and their Gram matrix for each of the 8 faces;
+    every face's system is a sub-block of the one full Gram matrix, so it is formed once. Same
+    faces, formulas, thresholds and tie order as :func:`_solve_face`.
+    """
+    w0 = W[:, 0]
+    E = W[:, 1:] - w0[:, None]  # (m, 3, 3)
+    G = np.einsum("mid,mjd->mij", E, E)
+    rhs = -np.einsum("mid,md->mi", E, w0)
+    best = np.einsum("md,md->m", w0, w0)
+    v_best = w0.copy()
+    mask_best = np.zeros(active.shape, dtype=bool)
+    mask_best[:, 0] = True
+
+    def take(v, valid, l0, slots, xs):
+        nonlocal best
+        n2 = np.einsum("md,md->m", v, v)
+        better = valid & (n2 < best)
+        if better.any():
+            best = np.where(better, n2, best)
+            v_best[better] = v[better]
+            mask_best[better] = False
+            mask_best[better, 0] = l0[better] > 1e-14
+            for s_, x in zip(slots, xs, strict=True):
+                mask_best[better, s_] = x[better] > 1e-14
+
+    for j in (1, 2, 3):
+        det = G[:, j - 1, j - 1]
+        x = rhs[:, j - 1] / np.where(det > 0, det, 1.0)
+        l0 = 1.0 - x
+        valid = active[:, j] & (det > 1e-14 * (det + 1e-300)) & (l0 >= -1e-12) & (x >= -1e-12)
+        take(w0 + x[:, None] * E[:, j - 1], valid, l0, (j,), (x,))
+    for i, j in ((1, 2), (1, 3), (2, 3)):
+        a, b, c = G[:, i - 1, i - 1], G[:, i - 1, j - 1], G[:, j - 1, j - 1]
+        r0, r1 = rhs[:, i - 1], rhs[:, j - 1]
+        det = a * c - b * b
+        sd = np.where(np.abs(det) > 0, det, 1.0)
+        x1 = (c * r0 - b * r1) / sd
+        x2 = (a * r1 - b * r0) / sd
+        l0 = 1.0 - (x1 + x2)
+        scale = a + c + 1e-300
+        valid = (
+            active[:, i]
+            & active[:, j]
+            & (np.abs(det) > 1e-12 * scale**2)
+            & (l0 >= -1e-12)
+            & (x1 >= -1e-12)
+            & (x2 >= -1e-12)
+        )
+        v = w0 + (x1[:, None] * E[:, i - 1] + x2[:, None] * E[:, j - 1])
+        take(v, valid, l0, (i, j), (x1, x2))
+    full = active[:, 1] & active[:, 2] & active[:, 3]
+    if full.any():
+        f = np.flatnonzero(full)
+        Gs, rs, Es = G[f], rhs[f], E[f]
+        det = np.linalg.det(Gs)
+        sd = np.where(np.abs(det) > 0, det, 1.0)
+        adj = np.stack(
+            [
+                np.cross(Gs[:, 1], Gs[:, 2]),
+                np.cross(Gs[:, 2], Gs[:, 0]),
+                np.cross(Gs[:, 0], Gs[:, 1]),
+            ],
+            1,
+        )
+        x = np.einsum("mij,mj->mi", adj, rs) / sd[:, None]
+        scale = np.einsum("mii->m", Gs) + 1e-300
+        l0 = 1.0 - x.sum(axis=1)
+        valid = (np.abs(det) > 1e-10 * scale**3) & (l0 >= -1e-12) & np.all(x >= -1e-12, axis=1)
+        v = w0[f] + np.einsum("mi,mid->md", x, Es)
+        n2 = np.einsum("md,md->m", v, v)
+        better = valid & (n2 < best[f])
+        if better.any():
+            fb = f[better]
+            v_best[fb] = v[better]
+            mask_best[fb, 0] = l0[better] > 1e-14
+            mask_best[fb, 1:] = x[better] > 1e-14
+    return v_best, mask_best
+
+
 def _closest_on_simplex(W, active):
     """Closest point to the origin on each simplex (faces through slot 0); (v, new_active)."""
     m, k, d = W.shape
+    if d == 2:
+        return _closest_on_simplex_2d(W, active)
+    if d == 3 and k == 4:
+        return _closest_on_simplex_3d(W, active)
     best = np.full(m, np.inf)
     v_best = np.zeros((m, d))
     mask_best = np.zeros((m, k), dtype=bool)

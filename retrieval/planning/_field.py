@@ -62,6 +62,7 @@ class ClearanceField:
         self.upper = np.asarray(upper, float)
         self.wall_radius = float(wall_radius)
         self.cap = float(cap)
+        self.spacing = float(spacing)
         self.dim = len(self.lower)
         self.m = len(self.shapes)
         if self.m:
@@ -103,29 +104,44 @@ class ClearanceField:
         cap = self.cap if cap is None else cap
         e, j = self.tree.query(q, k=k, distance_upper_bound=cap)
         e, j = e.reshape(n, k), j.reshape(n, k)
-        far = j >= len(self.points)
-        j = np.where(far, 0, j)
-        t = np.einsum("nkd,nkd->nk", q[:, None] - self.points[j], self.normals_[j])
-        t = np.where(far, np.inf, t)
-        est = np.clip(t, 0.0, e)
-        ob = np.where(far, -1, self.ids[j])
-        same = ob[:, :, None] == ob[:, None, :]
-        best = np.where(same, est[:, None, :], -np.inf).max(axis=2)
-        kk = np.argmin(best, axis=1)
-        dist = best[np.arange(n), kk]
-        nearest = ob[np.arange(n), kk]
-        # Insideness: a point inside a convex obstacle lies behind the tangent plane of every
-        # boundary sample of it, so only candidates with t < 0 need the (exact) gauge test.
-        neg = t < 0
-        # first candidate of each (point, obstacle) with t < 0
-        dup = np.any(np.tril(same, -1) & neg[:, None, :], axis=2)
+        dist = np.full(n, np.inf)
+        nearest = np.full(n, -1)
+        # Candidates come sorted by distance: a point whose nearest sample is beyond the cap has
+        # none (most body samples); only the others are worked on.
+        rows = np.flatnonzero(j[:, 0] < len(self.points))
+        ip = io = np.zeros(0, int)
+        if rows.size:
+            qr, e, j = q[rows], e[rows], j[rows]
+            nr = len(rows)
+            far = j >= len(self.points)
+            j = np.where(far, 0, j)
+            t = np.einsum("nkd,nkd->nk", qr[:, None] - self.points[j], self.normals_[j])
+            t = np.where(far, np.inf, t)
+            est = np.clip(t, 0.0, e)
+            ob = np.where(far, -1, self.ids[j])
+            same = ob[:, :, None] == ob[:, None, :]
+            best = np.where(same, est[:, None, :], -np.inf).max(axis=2)
+            kk = np.argmin(best, axis=1)
+            dist[rows] = best[np.arange(nr), kk]
+            nearest[rows] = ob[np.arange(nr), kk]
+            if not full_inside:
+                # Insideness: a point inside a convex obstacle lies behind the tangent plane of
+                # every boundary sample of it, so only candidates with t < 0 need the (exact)
+                # gauge test, once per (point, obstacle).
+                neg = t < 0
+                dup = np.any(np.tril(same, -1) & neg[:, None, :], axis=2)
+                ip_, kk_ = np.nonzero(neg & ~dup)
+                ip, io = rows[ip_], ob[ip_, kk_]
         if full_inside:
-            diff = q[:, None] - self.arr.center[None]
-            cd2 = np.einsum("nmd,nmd->nm", diff, diff)
+            # A point deep inside one obstacle may have another's boundary nearest (or none
+            # within the cap): gauge-test every obstacle whose bounding sphere holds it.
+            # |q - c|^2 one coordinate at a time: the (n, m, d) difference array and einsum
+            # dominated large queries (and a BLAS product is slow on a busy machine).
+            c = self.arr.center
+            cd2 = np.square(q[:, :1] - c[None, :, 0])
+            for k_ in range(1, self.dim):
+                cd2 += np.square(q[:, k_ : k_ + 1] - c[None, :, k_])
             ip, io = np.nonzero(cd2 <= (self.brad**2)[None])
-        else:
-            ip, kk_ = np.nonzero(neg & ~dup)
-            io = ob[ip, kk_]
         if ip.size:
             loc = np.einsum("nij,ni->nj", self.arr.rotation[io], q[ip] - self.arr.center[io])
             g = gauge_local(loc / self.arr.axes[io], self.arr.eps[io])
@@ -170,7 +186,7 @@ class ClearanceField:
         return c, nearest
 
     # -- robot body --------------------------------------------------------------------------
-    def body_clearance(self, robot, positions, rotations):
+    def body_clearance(self, robot, positions, rotations, above=None):
         """Estimated clearance of the robot body at poses (negative: collision or outside).
 
         Parameters
@@ -178,6 +194,10 @@ class ClearanceField:
         robot : RobotModel
         positions : ndarray, shape (n, d)
         rotations : ndarray, shape (n, d, d)
+        above : float, optional
+            Only values up to ``above`` are needed exactly: a pose whose centre is so far from
+            every obstacle that the whole body clears ``above`` gets that centre bound
+            (``> above``) instead of the full body estimate.
 
         Returns
         -------
@@ -188,6 +208,23 @@ class ClearanceField:
         n = len(P)
         if n == 0:
             return np.zeros(0)
+        if above is not None and self.m:
+            # Every body point lies within r_max of the centre and the distance is 1-Lipschitz:
+            # the centre's distance minus r_max bounds the body's (the slack absorbs the
+            # estimate's sampling error). Only the remaining poses need the body samples.
+            slack = robot.body_spacing + self.spacing
+            reach = robot.r_max + max(float(above), 0.0) + 2.0 * slack
+            dc, _ = self.core_distance(P, cap=reach)
+            far = dc > reach
+            out = np.empty(n)
+            out[far] = np.minimum(dc[far], reach) - robot.r_max - slack  # > above
+            near = ~far
+            if near.any():
+                # A centre inside an obstacle is a collision even when the whole body is.
+                out[near] = np.minimum(self.body_clearance(robot, P[near], R[near]), dc[near])
+            if far.any():
+                out[far] = np.minimum(out[far], self._body_walls(robot, P[far], R[far]))
+            return out
         world = np.einsum("nij,kj->nki", R, robot.body_points) + P[:, None]
         flat = world.reshape(-1, self.dim)
         if self.m:
@@ -205,6 +242,12 @@ class ClearanceField:
         hi = self.upper - flat.reshape(n, -1, self.dim).max(axis=1)
         wall = np.minimum(lo, hi).min(axis=1)
         return np.minimum(body, wall)
+
+    def _body_walls(self, robot, P, R):
+        world = np.einsum("nij,kj->nki", R, robot.body_points) + P[:, None]
+        lo = world.min(axis=1) - self.lower
+        hi = self.upper - world.max(axis=1)
+        return np.minimum(lo, hi).min(axis=1)
 
     def _samples_inside_body(self, robot, P, R):
         out = np.zeros(len(P), bool)

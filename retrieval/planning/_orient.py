@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-__all__ = ["segment_rotations", "build_poses", "densify_blocks"]
+__all__ = ["segment_rotations", "build_poses", "densify_blocks", "symmetric_nearest"]
 
 _FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)
 
@@ -81,6 +81,14 @@ def segment_rotations(robot, W, normals, start_rot):
         out.append(R)
         prev, prev_r3 = R, R[:, robot.order[0]]
     return out
+
+
+def symmetric_nearest(R, ref):
+    """Of the body-symmetric equivalents of rotation ``R`` (half turns about its own axes),
+    the one nearest ``ref``; both shape (3, 3)."""
+    variants = np.asarray(R, float)[None] * _FLIPS[:, None, :]
+    ang = np.arccos(np.clip((np.einsum("kij,ij->k", variants, ref) - 1) / 2, -1, 1))
+    return variants[int(np.argmin(ang))]
 
 
 def _mid(dim, a, b, t=0.5):

@@ -12,12 +12,18 @@ import time
 import numpy as np
 
 from retrieval.planning._graph import segment_clearance
-from retrieval.planning._orient import build_poses, densify_blocks, segment_rotations
+from retrieval.planning._orient import (
+    build_poses,
+    densify_blocks,
+    segment_rotations,
+    symmetric_nearest,
+)
 from retrieval.planning._smooth import dmp_smooth, shortcut, splice
 from retrieval.planning._util import check_time, point_segment_distance
 from retrieval.validation import densify
 
 _BLENDS = (0.25, 0.5)
+_MAX_CUT_DEPTH = 3  # a roadmap corner becomes at most 2**3 corners by repeated cuts
 
 
 class _PathMixin:
@@ -36,7 +42,7 @@ class _PathMixin:
         if todo:
             sub = np.concatenate([rows[[p, p + 1]] for p in todo])
             pos, rots, pair = densify_blocks(sub, self.scenario.dim, self.step, self.ang_step)
-            c = self.body_field.body_clearance(self.robot, pos, rots)
+            c = self.body_field.body_clearance(self.robot, pos, rots, above=tol)
             # Only pairs (2i, 2i + 1) of ``sub`` are real; the joints between them are not.
             real = pair % 2 == 0
             for i, p in enumerate(todo):
@@ -52,7 +58,7 @@ class _PathMixin:
 
     def _body_ok(self, rows, tol):
         pos, rots, pair = densify_blocks(rows, self.scenario.dim, self.step, self.ang_step)
-        c = self.body_field.body_clearance(self.robot, pos, rots)
+        c = self.body_field.body_clearance(self.robot, pos, rots, above=tol)
         return c > tol, pair
 
     def _normals(self, H, W, keys):
@@ -79,6 +85,10 @@ class _PathMixin:
         W = [np.asarray(w, float) for w in W]
         nrm = [np.asarray(n, float) for n in normals]
         origin = list(range(len(W) - 1))  # original segment index of each current segment
+        # Cut generation of each vertex: a cut replaces a vertex by two new ones, which may be
+        # cut again; without a bound on the lineage the vertex count grows without end where no
+        # cut can succeed (pillars-3d trials spent 30 s here before giving up).
+        depth = [0] * len(W)
         blend = {}
         flips = {}
         cuts = {}
@@ -100,10 +110,14 @@ class _PathMixin:
                     seg_rot[i] = th
                     prev = th
                 if goal_rot is not None:
+                    # The body is symmetric under a half turn: the goal heading counts modulo
+                    # pi (as in check_path), so the final turn is at most a quarter turn.
                     last = seg_rot[-1] if seg_rot else start_rot
-                    g_rot = goal_rot + 2 * np.pi * np.round((last - goal_rot) / (2 * np.pi))
+                    g_rot = goal_rot + np.pi * np.round((last - goal_rot) / np.pi)
                     if flips.get(k) and abs(g_rot - last) > 1e-12:
-                        g_rot -= 2 * np.pi * np.sign(g_rot - last)
+                        g_rot -= np.pi * np.sign(g_rot - last)
+            elif goal_rot is not None:
+                g_rot = symmetric_nearest(goal_rot, seg_rot[-1] if seg_rot else start_rot)
             rows, blocks = build_poses(dim, Wa, seg_rot, start_rot, g_rot, blend)
             bad_pos, bad_pair = self._check_rows(rows, tol)
             if not len(bad_pair):
@@ -127,8 +141,14 @@ class _PathMixin:
             for v in sorted(vert_fail, reverse=True):
                 k = len(W) - 1
                 key = tuple(np.round(Wa[v] / (1e-6 * self.diag)).astype(int))
-                if 0 < v < k and cuts.get(key, 0) < 3 and self._cut(W, nrm, origin, v, r_max):
+                if (
+                    0 < v < k
+                    and cuts.get(key, 0) < 3
+                    and depth[v] < _MAX_CUT_DEPTH
+                    and self._cut(W, nrm, origin, v, r_max)
+                ):
                     cuts[key] = cuts.get(key, 0) + 1
+                    depth[v : v + 1] = [depth[v] + 1] * 2
                     blend = {(i + 1 if i > v else i): a for i, a in blend.items() if i != v}
                     flips = {(i + 1 if i > v else i): f for i, f in flips.items() if i != v}
                     continue

@@ -102,6 +102,40 @@ def load_dmp():
     return DMP
 
 
+def _imitate(dmp, T, Y, reg):
+    """``dmp.imitate(T, Y, regularization_coefficient=reg)`` with a Cholesky solve.
+
+    movement_primitives solves its ridge regression with ``pinv`` (an SVD); for 40-80 weights a
+    multithreaded BLAS SVD takes 30-50 ms on a busy 2-core machine, against 0.2 ms for the
+    Cholesky solve of the same positive definite normal equations. Same forces, design matrix
+    and regularization as the library's ``dmp_imitate``; falls back to ``dmp.imitate`` if the
+    library's internals differ or the system is not numerically positive definite.
+    """
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+    try:
+        from movement_primitives.dmp._dmp import determine_forces
+        from movement_primitives.dmp._forcing_term import ForcingTerm
+
+        ft = dmp.forcing_term
+        forcing = ForcingTerm(
+            Y.shape[1], dmp.n_weights_per_dim, T[-1], T[0], ft.overlap, ft.alpha_z
+        )
+        F, start_y, _, _, goal_y, _, _ = determine_forces(
+            T, Y, dmp.alpha_y, dmp.beta_y, ft.alpha_z, False, dmp.smooth_scaling
+        )
+        X = forcing.design_matrix(T)
+        A = X @ X.T + reg * np.eye(X.shape[0])
+        W = cho_solve(cho_factor(A), X @ F).T
+        if not np.all(np.isfinite(W)):
+            raise LinAlgError("non-finite weights")
+    except (ImportError, AttributeError, TypeError, LinAlgError):
+        dmp.imitate(T, Y, regularization_coefficient=reg)
+        return
+    ft.weights_[:, :] = W
+    dmp.configure(start_y=start_y, goal_y=goal_y)
+
+
 def dmp_smooth(rows, dim, r_rot, n_weights, n_steps=60):
     """DMP-smoothed pose rows (first and last equal the input's), shape (n_steps, 3 | 7)."""
     Y = to_coords(rows, dim)
@@ -110,7 +144,7 @@ def dmp_smooth(rows, dim, r_rot, n_weights, n_steps=60):
     Yu = np.column_stack([np.interp(tu, t, Y[:, c]) for c in range(Y.shape[1])])
     DMP = load_dmp()
     dmp = DMP(Y.shape[1], execution_time=1.0, dt=1.0 / (n_steps - 1), n_weights_per_dim=n_weights)
-    dmp.imitate(tu, Yu, regularization_coefficient=1e-8)
+    _imitate(dmp, tu, Yu, 1e-8)
     _, Ys = dmp.open_loop()
     Ys = Ys[:n_steps]
     Ys[0] = Y[0]
