@@ -14,6 +14,7 @@ is replaced and only the episode it was running is recorded, with reason ``error
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 import os
@@ -149,6 +150,28 @@ def _check_config(out_dir, config):
 
 
 # -- backends -------------------------------------------------------------------------------
+# One math-library thread per episode worker, on both backends: with one worker per core,
+# threaded BLAS/OpenMP inside each worker only oversubscribes the cores (small SVDs took
+# 27-53 ms instead of 2 ms on a busy 2-core machine), and the same thread count on both
+# backends keeps their floating-point results, hence their per-seed outcomes, identical.
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def _environ(extra):
+    """``os.environ`` with ``extra`` set (for processes started inside), restored after."""
+    saved = {k: os.environ.get(k) for k in extra}
+    os.environ.update(extra)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _run_local(seeds, fn, kwargs, workers, timeout, on_result):
     import multiprocessing as mp
     from multiprocessing.connection import wait
@@ -161,7 +184,8 @@ def _run_local(seeds, fn, kwargs, workers, timeout, on_result):
     def start():
         parent, child = ctx.Pipe()
         p = ctx.Process(target=_worker_main, args=(child, fn, kwargs), daemon=True)
-        p.start()
+        with _environ(WORKER_ENV):  # a spawned child reads its environment at start
+            p.start()
         child.close()
         return {"proc": p, "conn": parent, "seed": None, "t0": None}
 
@@ -244,7 +268,7 @@ def _run_ray(seeds, fn, kwargs, workers, timeout, on_result, address=None):
     if not ray.is_initialized():
         init = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if address:
-            ray.init(address=address, **init)
+            ray.init(address=address, runtime_env={"env_vars": dict(WORKER_ENV)}, **init)
         else:
             # A private local instance: small object store (episodes return small dicts),
             # one CPU per worker so at most `workers` episodes run at once.
@@ -257,7 +281,7 @@ def _run_ray(seeds, fn, kwargs, workers, timeout, on_result, address=None):
             ray.init(
                 num_cpus=workers,
                 object_store_memory=100 * 1024**2,
-                runtime_env={"env_vars": {"PYTHONPATH": path}},
+                runtime_env={"env_vars": {"PYTHONPATH": path, **WORKER_ENV}},
                 **init,
             )
         started_here = True
