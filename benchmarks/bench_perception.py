@@ -229,7 +229,11 @@ def main(argv=None):
     def params_fn(data):
         return shelf_params(_Shelf(data["shelf"]))
 
-    # Warm-up: imports and first-call costs are not part of a frame's time.
+    # Warm-up: imports and first-call costs are not part of a frame's time. The fit's rare
+    # least_squares fallback imports scipy.optimize on first use (~0.2 s): import it here, or
+    # the first frame that needs the fallback pays for it.
+    import scipy.optimize  # noqa: F401
+
     perceive(
         scenes[0][1]["depth"],
         scenes[0][1]["K"],

@@ -61,19 +61,18 @@ def top_edge_points(member, own, offset, depth, heights, K, T, plane, occlusion_
     """
     r0, c0 = int(offset[0]), int(offset[1])
     m = member
-    d = depth[r0 : r0 + m.shape[0], c0 : c0 + m.shape[1]]
+    h, w = m.shape
+    d = depth[r0 : r0 + h, c0 : c0 + w]
+    # One padded copy (False / not finite beyond the crop); each neighbour is a view into it.
+    mp = np.zeros((h + 2, w + 2), bool)
+    mp[1:-1, 1:-1] = m
+    fp = np.zeros((h + 2, w + 2), bool)
+    fp[1:-1, 1:-1] = np.isfinite(d)
+    open_nb = fp & ~mp
     pin, pout = [], []
     for dr, dc in _DIRS:
-        q = np.zeros_like(m)
-        dq = np.full(d.shape, np.nan, dtype=d.dtype)
-        # q[i, j] = m[i + dr, j + dc] (False / NaN beyond the crop)
-        src_r = slice(max(dr, 0), m.shape[0] + min(dr, 0))
-        dst_r = slice(max(-dr, 0), m.shape[0] + min(-dr, 0))
-        src_c = slice(max(dc, 0), m.shape[1] + min(dc, 0))
-        dst_c = slice(max(-dc, 0), m.shape[1] + min(-dc, 0))
-        q[dst_r, dst_c] = m[src_r, src_c]
-        dq[dst_r, dst_c] = d[src_r, src_c]
-        sel = m & ~q & np.isfinite(dq)
+        # sel[i, j]: m[i, j] and its neighbour (i + dr, j + dc) is a finite pixel off the face.
+        sel = m & open_nb[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
         ri, ci = np.nonzero(sel)
         pin.append(np.stack([ri, ci], 1))
         pout.append(np.stack([ri + dr, ci + dc], 1))

@@ -105,7 +105,8 @@ def _terms(x, pts, sw, jac=True):
     # Max-scaled terms: one of su, sv is 1, so the powers never overflow.
     m = np.maximum(np.maximum(au, av), _TINY)
     su, sv = au / m, av / m
-    lsu, lsv = np.log(np.maximum(su, _TINY)), np.log(np.maximum(sv, _TINY))
+    su_, sv_ = np.maximum(su, _TINY), np.maximum(sv, _TINY)
+    lsu, lsv = np.log(su_), np.log(sv_)
     tu, tv = np.exp(p * lsu), np.exp(p * lsv)
     # A point exactly at the centre has su = sv = 0; keep it finite (it is far from the curve).
     ssum = np.maximum(tu + tv, _TINY)
@@ -115,8 +116,8 @@ def _terms(x, pts, sw, jac=True):
     k = root / ssum
     # dN/du = sign(u) (|u| / N)^(p - 1) = sign(u) su^(p-1) root / ssum; su^(p-1) = tu / su
     # (0 at su = 0, as it should for p > 1).
-    nu = np.sign(u) * (tu / np.maximum(su, _TINY)) * k
-    nv = np.sign(v) * (tv / np.maximum(sv, _TINY)) * k
+    nu = np.sign(u) * (tu / su_) * k
+    nv = np.sign(v) * (tv / sv_) * k
     gu, gv = nu / a, nv / b
     h = 1.0 / np.maximum(np.sqrt(gu * gu + gv * gv), 1e-12)
     swh = sw * h
@@ -203,11 +204,13 @@ def _clean(points, weights):
     return pts[finite], np.sqrt(np.clip(w[finite], 0.0, 1.0))
 
 
-def _result(x, pts, success, cost):
+def _result(x, pts, success, cost, r=None):
+    """``r``: the unweighted residuals at ``x`` when already known (batched)."""
     a, b, th = canonical_params(np.exp(x[3]), np.exp(x[4]), x[2])
     sq = Superellipse(a, b, float(_eps_of(x[5])), (float(x[0]), float(x[1])), th)
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        r = _residuals(x, pts, np.ones(len(pts)))
+    if r is None:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            r = _residuals(x, pts, np.ones(len(pts)))
     if not success and not np.isfinite(cost):
         r = np.nan_to_num(r, nan=np.inf)
     return SEResult(sq, r, bool(success), float(cost))
@@ -403,6 +406,9 @@ def fit_superellipses(
 
     run(round1)
     run([j for j in later if not best_rms[owner[j]] <= accept_rms])
+    # Unweighted residuals of every winner in one evaluation.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        r_best, _ = _terms(best_x, PTS, np.ones_like(SW), jac=False)
     out = []
     for i, (p, sw) in enumerate(clean):
         ok = np.isfinite(best_cost[i])
@@ -414,5 +420,5 @@ def fit_superellipses(
             if ref.success or not ok:
                 out.append(ref)
                 continue
-        out.append(_result(best_x[i], p, best_ok[i] and ok, best_cost[i]))
+        out.append(_result(best_x[i], p, best_ok[i] and ok, best_cost[i], r_best[i, : len(p)]))
     return out

@@ -115,18 +115,20 @@ def batched_lm(
     if n_prob == 0:
         return x, cost, converged, n_iter
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        half_f2 = 0.5 * f_scale**2
         r, J = fun(x, *data)
-        cost = robust_cost(r, f_scale, loss)
+        # rho' of the accepted residuals is kept from their cost evaluation (the IRLS weights).
+        rho, w = robust_rho((r / f_scale) ** 2, loss)
+        cost = half_f2 * rho.sum(axis=-1)
         ok = np.isfinite(cost)
         cost[~ok] = np.inf
         active = np.flatnonzero(ok)
-        r, J = r[active], J[active]
+        r, J, w = r[active], J[active], w[active]
         lam = np.full(active.size, float(lam0))
         eye = np.eye(n_par, dtype=bool)
         for _ in range(int(max_iter)):
             if active.size == 0:
                 break
-            _, w = robust_rho((r / f_scale) ** 2, loss)
             Jw = J * w[:, None, :]
             A = np.matmul(Jw, J.transpose(0, 2, 1))
             g = np.matmul(Jw, r[:, :, None])[:, :, 0]
@@ -157,7 +159,8 @@ def batched_lm(
                 x_try = np.clip(x_try, bounds[0], bounds[1])
                 dx = x_try - x[active]
             r_try, J_try = fun(x_try, *(a[active] for a in data))
-            c_try = robust_cost(r_try, f_scale, loss)
+            rho_try, w_try = robust_rho((r_try / f_scale) ** 2, loss)
+            c_try = half_f2 * rho_try.sum(axis=-1)
             c_old = cost[active]
             good = np.isfinite(c_try) & (c_try < c_old)
             n_iter[active] += 1
@@ -168,11 +171,11 @@ def batched_lm(
             idx_good = active[good]
             x[idx_good] = x_try[good]
             cost[idx_good] = c_try[good]
-            r[good], J[good] = r_try[good], J_try[good]
+            r[good], J[good], w[good] = r_try[good], J_try[good], w_try[good]
             lam = np.where(good, np.maximum(lam * 0.3, 1e-9), lam * 10.0)
             # A damping this large makes steps vanish: the problem is at a (local) minimum.
             done |= lam > 1e12
             converged[active[done]] = True
             keep = ~done
-            active, r, J, lam = active[keep], r[keep], J[keep], lam[keep]
+            active, r, J, w, lam = active[keep], r[keep], J[keep], w[keep], lam[keep]
     return x, cost, converged, n_iter

@@ -125,21 +125,38 @@ def _boundary(sq, n):
     resampled at equal arc length: cheaper than :meth:`Superellipse.sample_boundary`'s 2048
     projected rays, and straight box sides, where the parametrization leaves gaps, are exact.
     """
-    loc = _param_points(sq, np.linspace(-np.pi, np.pi, 257))
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(loc, axis=0).T))])
-    t = np.arange(n) * (s[-1] / n)
-    loc = np.stack([np.interp(t, s, loc[:, 0]), np.interp(t, s, loc[:, 1])], -1)
-    return loc @ sq.rotation.T + sq.position
+    return _boundaries([sq], n)[0]
 
 
-def _param_points(sq, w):
-    c, s = np.cos(w), np.sin(w)
+_W_DENSE = np.linspace(-np.pi, np.pi, 257)
+
+
+def _boundaries(sqs, n):
+    """:func:`_boundary` of several superellipses, the dense sampling batched over them.
+
+    Returns
+    -------
+    list of ndarray, each shape (n, 2)
+    """
+    if not sqs:
+        return []
+    a = np.array([[sq.a] for sq in sqs])
+    b = np.array([[sq.b] for sq in sqs])
+    eps = np.array([[sq.eps] for sq in sqs])
+    c, s = np.cos(_W_DENSE), np.sin(_W_DENSE)
     # sin(pi) = 1e-16 would become 1e-16^eps (0.16 for a box): exact zeros on the axes.
     c[np.abs(c) < 1e-12] = 0.0
     s[np.abs(s) < 1e-12] = 0.0
-    return np.stack(
-        [sq.a * np.sign(c) * np.abs(c) ** sq.eps, sq.b * np.sign(s) * np.abs(s) ** sq.eps], -1
-    )
+    lu = a * np.sign(c) * np.abs(c) ** eps
+    lv = b * np.sign(s) * np.abs(s) ** eps
+    arc = np.cumsum(np.hypot(np.diff(lu, axis=1), np.diff(lv, axis=1)), axis=1)
+    out = []
+    for i, sq in enumerate(sqs):
+        si = np.concatenate([[0.0], arc[i]])
+        t = np.arange(n) * (si[-1] / n)
+        loc = np.stack([np.interp(t, si, lu[i]), np.interp(t, si, lv[i])], -1)
+        out.append(loc @ sq.rotation.T + sq.position)
+    return out
 
 
 def _region_iou(sq, top_mask, top_origin, hm):
@@ -175,7 +192,7 @@ def _region_iou(sq, top_mask, top_origin, hm):
     return float(inter / union) if union else 0.0
 
 
-def _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0):
+def _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0, bnd=None):
     reasons = [] if fit.success else ["not_converged"]
     r_use = fit.residuals[reliable] if reliable.any() else fit.residuals
     # Trimmed RMS: the worst 5 % (stray edge pixels) do not decide the flag.
@@ -185,7 +202,8 @@ def _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0):
     ref = uv[reliable]
     cov_tol = max(_COVERAGE_TOL_MIN, _COVERAGE_TOL_CELLS * hm.resolution)
     if ref.size:
-        bnd = _boundary(fit.sq, 64)
+        if bnd is None:
+            bnd = _boundary(fit.sq, 64)
         d2 = ((bnd[:, None, :] - ref[None, :, :]) ** 2).sum(-1).min(axis=1)
         coverage = float(np.mean(d2 <= cov_tol**2))
     else:
@@ -300,12 +318,32 @@ def fit_objects(labels, hm, hfill, plane, depth, K, T, params, pixel_label, heig
         [t[1] for t in todo], [t[2] for t in todo], loss=params.fit_loss, f_scale=params.fit_scale
     )
     out = []
-    for (k, uv, w, h_top, top_mask, top_origin), fit in zip(todo, fits, strict=True):
+    bnds = _boundaries([fit.sq for fit in fits], 64)
+    for (k, uv, w, h_top, top_mask, top_origin), fit, bnd in zip(todo, fits, bnds, strict=True):
         reliable = w >= 1.0
-        quality = _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise)
+        quality = _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise, bnd)
         contour_world = plane.to_world(uv, np.zeros(len(uv)))[:, :2]
         out.append((k, _canonical_world(fit.sq, plane), h_top, quality, contour_world, reliable))
     return out
+
+
+def _label_boxes(label_image, n):
+    """Bounding boxes (pairs of slices, or None) of labels 1..n, in one pass."""
+    from scipy.ndimage import find_objects
+
+    if n == 0:
+        return []
+    boxes = find_objects(np.maximum(label_image, 0), max_label=n)
+    return boxes + [None] * (n - len(boxes))
+
+
+def _object_mask(label_image, box, k):
+    """``label_image == k`` compared on the label's bounding box only (a full-image compare
+    per object cost more than the rest of the output)."""
+    mask = np.zeros(label_image.shape, bool)
+    if box is not None:
+        mask[box] = label_image[box] == k
+    return mask
 
 
 def _empty(status, plane, n_dropped, timings, shape, n_points, message, hm=None, lab=None):
@@ -442,11 +480,13 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
             sq=sq,
             height=h,
             quality=q,
-            mask=label_image == i + 1,
+            mask=_object_mask(label_image, box, i + 1),
             contour=cw,
             reliable=rel,
         )
-        for i, (_k, sq, h, q, cw, rel) in enumerate(fits)
+        for i, ((_k, sq, h, q, cw, rel), box) in enumerate(
+            zip(fits, _label_boxes(label_image, len(fits)), strict=True)
+        )
     )
     timings["fit"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start

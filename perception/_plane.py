@@ -123,6 +123,10 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
             distance_threshold=float(params.plane_threshold),
             ransac_n=3,
             num_iterations=int(params.plane_iterations),
+            # probability 1 turns off Open3D's early stop, whose moment depends on how its
+            # threads interleave: with it the same points gave one of two planes from call
+            # to call. All iterations run, and the best by (fitness, rmse) wins.
+            probability=1.0,
         )
         inliers = np.asarray(inliers, dtype=int)
         if inliers.size < max(50, 0.03 * len(sample)):

@@ -35,6 +35,14 @@ def _disk(r):
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
+def _member_lut(ids, n):
+    """Boolean table over labels ``0..n-1``, True at ``ids``: ``lut[labels]`` is
+    ``np.isin(labels, ids)`` for label images, by one gather instead of a set search."""
+    lut = np.zeros(max(int(n), 1), bool)
+    lut[ids] = True
+    return lut
+
+
 def _split_markers(dt, ratio, min_peak):
     """Seed markers from the component tree of the distance transform's upper level sets.
 
@@ -145,7 +153,7 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
         big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_cells) + 1
         if big.size < 2:
             continue
-        seeds = np.where(np.isin(lab, big), lab, 0)
+        seeds = np.where(_member_lut(big, n)[lab], lab, 0)
         _, near = cv2.distanceTransformWithLabels(
             (seeds == 0).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
         )
@@ -198,7 +206,7 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     border = np.unique(np.concatenate([hl[0], hl[-1], hl[:, 0], hl[:, -1]]))
     small_holes = small_holes[~np.isin(small_holes, border)]
     if small_holes.size:
-        mask[np.isin(hl, small_holes)] = 1
+        mask[_member_lut(small_holes, n_h)[hl]] = 1
     hfill = np.where(valid, h0, cv2.morphologyEx(h0, cv2.MORPH_CLOSE, kc)) * mask
     hfill = hfill.astype(np.float32)
     # Heights for the filled holes, grown in from their rims (a hole of the allowed area is at
@@ -215,7 +223,7 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < min_cells) + 1
     n_dropped = int(small.size)
     if small.size:
-        mask[np.isin(blob, small)] = 0
+        mask[_member_lut(small, n_blob)[blob]] = 0
     if not mask.any():
         return np.zeros(mask.shape, np.int32), hfill, n_dropped
     # Height jumps: local max - local min within the blob (outside cells excluded from both).
@@ -234,7 +242,7 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     jump = ((hmax - hmin) > jump_thr) & (cv2.erode(mask, _disk(2)) > 0)
     n_j, jl, js, _ = cv2.connectedComponentsWithStats(jump.astype(np.uint8), connectivity=8)
     if n_j > 1:
-        jump &= np.isin(jl, np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:])
+        jump &= _member_lut(np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:], n_j)[jl]
     core = ((mask > 0) & ~jump).astype(np.uint8)
     dt = cv2.distanceTransform(core, cv2.DIST_L2, 5)
     markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
@@ -266,7 +274,11 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
         regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
     )
     # Relabel 1..K, dropping tiny segments.
-    ids, counts = np.unique(regions[regions > 0], return_counts=True)
+    # Label counts by bincount (np.unique sorts every labelled cell).
+    all_counts = np.bincount(regions.ravel())
+    ids = np.flatnonzero(all_counts)
+    ids = ids[ids > 0]
+    counts = all_counts[ids]
     keep = ids[counts >= min_cells]
     n_dropped += int(np.sum(counts < min_cells))
     lut = np.zeros(int(regions.max()) + 1, np.int32)

@@ -255,3 +255,34 @@ def test_region_iou_equals_gauge_raster(eps):
     assert abs(_region_iou(sq, shifted, (0, 0), hm) - expected) < 1e-12
     # A crop offset is honoured: the same mask seen from a crop origin 5 rows down.
     assert _region_iou(sq, inside[5:], (5, 0), hm) == 1.0
+
+
+def test_shelf_plane_ransac_runs_every_iteration_regression(monkeypatch):
+    """Open3D's RANSAC stopped early at a moment set by its threads' interleaving, so the same
+    points gave one of two shelf planes from call to call (bench scenes 27 and 28 at sigma =
+    2 mm: object angles differed by up to 0.07 rad between runs of the same frame). The call
+    must turn the early stop off (probability 1), and the plane must repeat exactly."""
+    import open3d as o3d
+
+    from perception import PerceptionParams
+    from perception._plane import fit_shelf_plane
+    from perception._points import depth_to_points, validate_inputs
+
+    calls = []
+    real = o3d.geometry.PointCloud.segment_plane
+
+    def spy(self, *args, **kwargs):
+        calls.append(kwargs)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(o3d.geometry.PointCloud, "segment_plane", spy)
+    _, clean = scene54_render()
+    depth = add_depth_noise(clean, 0.002, 0.05, np.random.default_rng(27))
+    pts = np.asarray(depth_to_points(*validate_inputs(depth, SCENE54_K, SCENE54_T))[0])
+    params = PerceptionParams()
+    models = [
+        fit_shelf_plane(pts, SCENE54_T[:3, 3], params, np.random.default_rng(0)) for _ in range(4)
+    ]
+    assert calls and all(c.get("probability") == 1.0 for c in calls)
+    for m in models[1:]:
+        assert np.array_equal(m.normal, models[0].normal) and m.offset == models[0].offset

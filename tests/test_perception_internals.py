@@ -1,0 +1,109 @@
+"""Internal helpers of the perception pipeline that were batched or cropped for speed: each
+must give what the plain (per-object, full-image) computation gives."""
+
+import numpy as np
+import pytest
+
+from perception._edges import top_edge_points
+from perception._pipeline import _boundaries, _boundary, _label_boxes, _object_mask
+from perception._types import PlaneModel
+from retrieval.geometry import Superellipse
+
+
+def _shapes():
+    rng = np.random.default_rng(3)
+    return [
+        Superellipse(
+            float(rng.uniform(0.01, 0.06)),
+            float(rng.uniform(0.005, 0.03)),
+            float(eps),
+            (float(rng.uniform(-0.3, 0.3)), float(rng.uniform(-0.3, 0.3))),
+            float(rng.uniform(-np.pi, np.pi)),
+        )
+        for eps in (0.05, 0.1, 0.5, 1.0, 1.5, 1.9)
+    ]
+
+
+def test_batched_boundaries_equal_one_at_a_time():
+    shapes = _shapes()
+    batched = _boundaries(shapes, 64)
+    assert len(batched) == len(shapes)
+    for sq, pts in zip(shapes, batched, strict=True):
+        assert pts.shape == (64, 2)
+        np.testing.assert_allclose(pts, _boundary(sq, 64), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(pts, sq.sample_boundary(64), atol=2e-5)
+    assert _boundaries([], 64) == []
+
+
+def test_cropped_object_masks_equal_full_image_compare():
+    rng = np.random.default_rng(0)
+    lab = rng.integers(-1, 6, size=(60, 80)).astype(np.int32)
+    lab[lab == 4] = 0  # label 4 absent: no box, empty mask
+    boxes = _label_boxes(lab, 6)
+    assert len(boxes) == 6 and boxes[3] is None
+    for k in range(1, 7):
+        np.testing.assert_array_equal(_object_mask(lab, boxes[k - 1], k), lab == k)
+    assert _label_boxes(lab, 0) == []
+
+
+def _down_camera():
+    K = np.array([[500.0, 0.0, 20.0], [0.0, 500.0, 15.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down from z = 1
+    T[2, 3] = 1.0
+    plane = PlaneModel(
+        normal=np.array([0.0, 0.0, 1.0]),
+        offset=0.0,
+        origin=np.zeros(3),
+        e1=np.array([1.0, 0.0, 0.0]),
+        e2=np.array([0.0, 1.0, 0.0]),
+        n_inliers=0,
+        noise_sigma=0.0,
+        tilt_deg=0.0,
+    )
+    return K, T, plane
+
+
+def _edge_pairs_brute_force(member, own_depth_ok, r0, c0, shape):
+    """(inside, outside) pixel pairs by explicit loops: in the crop, outside the face, finite."""
+    h, w = member.shape
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            if not member[i, j]:
+                continue
+            for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+                ii, jj = i + dr, j + dc
+                if 0 <= ii < h and 0 <= jj < w and not member[ii, jj] and own_depth_ok[ii, jj]:
+                    n += 1
+    return n
+
+
+@pytest.mark.parametrize("offset", [(0, 0), (5, 7)])
+def test_top_edge_pairs_match_brute_force_regression(offset):
+    """The padded neighbour views must find exactly the pairs of the per-direction copies:
+    neighbours beyond the crop or with missing depth give no pair."""
+    K, T, plane = _down_camera()
+    H, W = 30, 40
+    rng = np.random.default_rng(1)
+    heights = np.full((H, W), 0.0)
+    depth = np.full((H, W), 1.0, np.float32)
+    r0, c0 = offset
+    h, w = 14, 18
+    member = np.zeros((h, w), bool)
+    member[2:11, 3:15] = True
+    member[0, 5:9] = True  # touches the crop's border
+    member[6, 8] = False  # a hole
+    heights[r0 : r0 + h, c0 : c0 + w][member] = 0.05
+    depth[r0 : r0 + h, c0 : c0 + w][member] = 0.95
+    depth[rng.random((H, W)) < 0.1] = np.nan  # dropout
+    depth[r0 : r0 + h, c0 : c0 + w][member] = 0.95  # the face itself stays valid
+    own = member.copy()
+    uv, occluded = top_edge_points(
+        member, own, (r0, c0), depth, heights, K, T, plane, occlusion_tol=0.004
+    )
+    crop_ok = np.isfinite(depth[r0 : r0 + h, c0 : c0 + w])
+    assert len(uv) == _edge_pairs_brute_force(member, crop_ok, r0, c0, (H, W))
+    assert uv.shape[1] == 2 and np.all(np.isfinite(uv))
+    # The outside pixels are the shelf, farther than the face: no occlusion edge.
+    assert not occluded.any()
