@@ -179,3 +179,84 @@ def random_scene_3d(seed, n_obstacles=10):
         np.array([2.0, 2.0, 5.0]),
         np.array([18.0, 18.0, 5.0]),
     )
+
+
+# A generated shelf scene (robots.generate_scene(37), 6 digits) whose only exit runs along a side
+# wall, through a T-junction of two cells: before edges were split there, the planner reported
+# "passage too narrow" while A* and RRT-Connect found validated paths.
+SHELF_T_JUNCTION = {
+    "format_version": 1,
+    "name": "shelf-t-junction",
+    "dim": 2,
+    "units": "m",
+    "workspace": {"lower": [0.007015, -0.292985], "upper": [0.552272, 0.052985]},
+    "robot": {"shape": "superellipse", "a": 0.037042, "b": 0.010985, "eps": 0.455195},
+    "start": [0.108422, -0.169965, -0.313602],
+    "goal": [0.503636, -0.169965],
+    "obstacles": [
+        {
+            "shape": "superellipse",
+            "a": 0.026289,
+            "b": 0.026289,
+            "eps": 1.0,
+            "center": [0.176429, -0.261007],
+            "theta": -5.4e-05,
+        },
+        {
+            "shape": "superellipse",
+            "a": 0.038987,
+            "b": 0.038987,
+            "eps": 1.0,
+            "center": [0.194806, -0.192975],
+            "theta": -3.5e-05,
+        },
+        {
+            "shape": "superellipse",
+            "a": 0.032065,
+            "b": 0.04265,
+            "eps": 0.191265,
+            "center": [0.328961, -0.156353],
+            "theta": -1.197034,
+        },
+        {
+            "shape": "superellipse",
+            "a": 0.04036,
+            "b": 0.04036,
+            "eps": 1.0,
+            "center": [0.28661, -0.091579],
+            "theta": 2.6e-05,
+        },
+        {
+            "shape": "superellipse",
+            "a": 0.038711,
+            "b": 0.025415,
+            "eps": 0.05,
+            "center": [0.210344, -0.10948],
+            "theta": 2.183231,
+        },
+        {
+            "shape": "superellipse",
+            "a": 0.029411,
+            "b": 0.030719,
+            "eps": 0.420399,
+            "center": [0.25605, -0.016214],
+            "theta": -1.556717,
+        },
+        {
+            "shape": "superellipse",
+            "a": 0.027141,
+            "b": 0.028139,
+            "eps": 0.05,
+            "center": [0.115966, -0.246652],
+            "theta": -0.214848,
+        },
+        {
+            "shape": "superellipse",
+            "a": 0.02873,
+            "b": 0.02873,
+            "eps": 1.0,
+            "center": [0.399788, -0.099989],
+            "theta": 9.1e-05,
+        },
+    ],
+}

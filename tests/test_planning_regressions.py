@@ -132,3 +132,32 @@ def test_cholesky_imitation_equals_the_library_imitation(n_weights):
     _, ya = a.open_loop()
     _, yb = b.open_loop()
     assert np.abs(ya - yb).max() <= 1e-7 * np.abs(Y).max()
+
+
+def test_t_junction_edges_are_split():
+    from retrieval.planning._graph import _split_t_junctions
+
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [0.4, 0.0], [0.7, 1e-9], [0.5, 0.3]])
+    E = {(0, 1): {7}, (2, 4): set(), (3, 4): set()}
+    out = _split_t_junctions(nodes, E, 1e-6)
+    # Nodes 2 and 3 lie on edge (0, 1): it becomes the chain 0-2-3-1 with its plane tag.
+    assert set(out) == {(0, 2), (2, 3), (1, 3), (2, 4), (3, 4)}
+    assert out[(0, 2)] == out[(2, 3)] == out[(1, 3)] == {7}
+    # Node 4, 0.3 off the edge, is not inserted; a node within the tolerance (node 3) is.
+    far = _split_t_junctions(nodes[[0, 1, 4]], {(0, 1): {7}}, 1e-6)
+    assert far == {(0, 1): {7}}
+
+
+def test_t_junction_route_along_the_wall_is_found_regression():
+    """Shelf scene whose exit runs along a side wall, through a cell vertex lying on the
+    middle of a neighbouring cell's edge: it was reported as 'passage too narrow' (a 2.6 mm
+    gap elsewhere) while A* and RRT-Connect found validated paths."""
+    from retrieval.scenario import load_scenario
+    from retrieval.validation import check_path
+    from tests._fixtures_planning import SHELF_T_JUNCTION, independent_check_2d
+
+    scn = load_scenario(SHELF_T_JUNCTION)
+    p = plan(scn)
+    assert p.status == "success", p.message
+    assert check_path(scn, p.poses).ok
+    assert independent_check_2d(scn, p.poses)[0]

@@ -1,7 +1,8 @@
 """Roadmap graph from the Voronoi cells (pipeline step 5) and its queries (steps 6, 7).
 
 Nodes are cell vertices merged within ``1e-7`` of the workspace diagonal; edges are cell edges
-(2D) or polyhedron edges (3D), weighted by length. In 3D every facet also gets a node at its
+(2D) or polyhedron edges (3D), weighted by length, split where another cell's vertex lies on
+them (within ``1e-6`` of the diagonal). In 3D every facet also gets a node at its
 centroid joined to its vertices, because a gap between two obstacles that span the workspace
 is crossed through the *interior* of their bisecting facet, not along its edges.
 
@@ -90,6 +91,45 @@ def _merge(vertices, tol):
     return np.array(reps).reshape(-1, vertices.shape[1]), label
 
 
+def _split_t_junctions(nodes, E, tol):
+    """Split every edge at the nodes lying on its interior (within ``tol``).
+
+    Bisectors against the walls do not meet the bisector between two obstacles in one point,
+    so a vertex of one cell can lie in the middle of a neighbouring cell's edge along their
+    shared bisector (a T-junction). Unsplit, the two cells' graphs touch there without being
+    connected, and a route through the junction is missing (a shelf scene where the route
+    along a side wall was reported as a too-narrow passage: ``test_t_junction_*``).
+    """
+    if not E:
+        return E
+    keys = np.array(list(E), int).reshape(-1, 2)
+    A, B = nodes[keys[:, 0]], nodes[keys[:, 1]]
+    AB = B - A
+    L2 = np.einsum("ij,ij->i", AB, AB)
+    near = cKDTree(nodes).query_ball_point(0.5 * (A + B), 0.5 * np.sqrt(L2) + tol)
+    counts = np.fromiter((len(c) for c in near), int, len(near))
+    ei = np.repeat(np.arange(len(keys)), counts)
+    ni = np.fromiter((n for c in near for n in c), int, int(counts.sum()))
+    keep = (ni != keys[ei, 0]) & (ni != keys[ei, 1])
+    ei, ni = ei[keep], ni[keep]
+    t = np.einsum("ij,ij->i", nodes[ni] - A[ei], AB[ei]) / np.maximum(L2[ei], 1e-300)
+    off = nodes[ni] - (A[ei] + t[:, None] * AB[ei])
+    on = (np.einsum("ij,ij->i", off, off) <= tol * tol) & (t > 0.0) & (t < 1.0)
+    if not on.any():
+        return E
+    ei, ni, t = ei[on], ni[on], t[on]
+    out = dict(E)
+    for e in np.unique(ei):
+        a, b = (int(v) for v in keys[e])
+        tags = out.pop((a, b))
+        sel = ei == e
+        chain = [a, *ni[sel][np.argsort(t[sel])].tolist(), b]
+        for u, v in zip(chain[:-1], chain[1:], strict=True):
+            if u != v:
+                out.setdefault((min(u, v), max(u, v)), set()).update(tags)
+    return out
+
+
 def build_graph(cells, planes, field, r_min, lower, upper):
     """The roadmap: ``(G_full, G_free, nodes, h)``.
 
@@ -138,6 +178,7 @@ def build_graph(cells, planes, field, r_min, lower, upper):
         E.setdefault(key, set())
         if tag >= 0:
             E[key].add(tag)
+    E = _split_t_junctions(nodes, E, 1e-6 * diag)
     # Joins across holes: within h, and each node's nearest few within 4 h.
     if len(nodes) > 1:
         tree = cKDTree(nodes)
