@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 
 __all__ = [
     "register",
@@ -120,34 +119,21 @@ def overlay_image(depth, result, K, T, truths=()):
 
 def write_json_atomic(path, data):
     """Write JSON to a temporary file in the same directory, then rename over ``path``."""
-    path = os.path.abspath(path)
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp_", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from retrieval.scenario import write_atomic
+
+    write_atomic(path, json.dumps(data, indent=2))
 
 
 def _write_png_atomic(path, img):
     import cv2
 
-    path = os.path.abspath(path)
+    from retrieval.scenario import atomic_path
+
     ok, buf = cv2.imencode(".png", img)
     if not ok:
-        raise OSError(f"could not encode {path}")
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp_", suffix=".png")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        raise OSError(f"could not encode {os.path.abspath(path)}")
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(buf.tobytes())
 
 
 def register(subparsers):

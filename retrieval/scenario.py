@@ -20,6 +20,7 @@ error names the field (``obstacles[3].eps``) and the value.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -37,6 +38,7 @@ __all__ = [
     "load_scenario",
     "save_scenario",
     "write_atomic",
+    "atomic_path",
     "read_mapping",
     "write_mapping",
     "robot_at",
@@ -45,19 +47,30 @@ __all__ = [
 FORMAT_VERSION = 1
 
 
-def write_atomic(path, text):
-    """Write ``text`` to ``path`` through a temporary file in the same folder."""
+@contextlib.contextmanager
+def atomic_path(path):
+    """A temporary path beside ``path`` (same suffix) that replaces ``path`` on success.
+
+    Write the file to the yielded path; when the block ends normally it is renamed over
+    ``path`` (one atomic step), otherwise it is removed, so ``path`` never holds half a file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_atomic(path, text):
+    """Write ``text`` to ``path`` through a temporary file in the same folder."""
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        f.write(text)
 
 
 def read_mapping(path, field="path"):

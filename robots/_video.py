@@ -122,15 +122,8 @@ def write_png(path, img):
     """Write an RGB image atomically."""
     import imageio.v3 as iio
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
-    try:
-        iio.imwrite(tmp, np.asarray(img, dtype=np.uint8))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return str(path)
+    from retrieval.scenario import atomic_path
+
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, np.asarray(img, dtype=np.uint8), extension=".png")
+    return str(Path(path))

@@ -263,21 +263,12 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
 
 def _save_atomic(fig, out):
     """``fig.savefig`` through a temporary file in the same folder (no half-written figure)."""
-    import os
-    import tempfile
     from pathlib import Path
 
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, format=(out.suffix[1:] or "png"))
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from retrieval.scenario import atomic_path
+
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format=(Path(out).suffix[1:] or "png"))
 
 
 def _grown(dg, obstacles):
