@@ -4,9 +4,12 @@ Pipeline (plain arrays in, superellipses out; no simulator imports):
 :func:`depth_to_points` -> :func:`fit_shelf_plane` (Open3D RANSAC) -> :func:`object_points`
 (height threshold, statistical outlier removal) -> :func:`build_heightmap` (1 mm top-down grid)
 -> :func:`segment_heightmap` (OpenCV morphology, connected components, distance transform and
-watershed, height jumps) -> :func:`fit_objects` / :func:`fit_superellipses` (a robust
-Levenberg-Marquardt batched over all objects and starts; ``scipy.optimize.least_squares`` as
-the reference). :func:`perceive` runs them all and times each stage.
+watershed, height jumps; the level-set tree of the split analysis grown by a compiled
+union-find) -> :func:`fit_objects` / :func:`fit_superellipses` (a robust Levenberg-Marquardt
+over all objects and starts, compiled with Numba; a vectorized NumPy version and
+``scipy.optimize.least_squares`` as references). :func:`perceive` runs them all and times each
+stage. The two compiled kernels are built on first use and cached on disk (a few seconds,
+once per installation).
 """
 
 from perception._fit import (

@@ -6,9 +6,10 @@ distance to the curve, ``(N - 1) / |grad N|``, where ``N`` is the radial gauge (
 curve, homogeneous of degree one). The Jacobian is the analytic Gauss-Newton one, ``h dN/dx``
 (``h = 1 / |grad N|`` held fixed: the dropped term is proportional to ``N - 1``, zero on the
 curve). The weighted residuals are minimized under a robust loss (``soft_l1`` by default) by a
-Levenberg-Marquardt iteration run on all objects and all their starts at once
-(:func:`perception._lm.batched_lm`: padded point arrays, weight-0 padding); the SciPy
-``least_squares`` (trf) solve of the same objective is kept as ``method="trf"`` for reference.
+Levenberg-Marquardt iteration over all objects and all their starts (padded point arrays,
+weight-0 padding): compiled (:func:`perception._lm_jit.superellipse_lm`), with the vectorized
+NumPy :func:`perception._lm.batched_lm` as its reference; the SciPy ``least_squares`` (trf)
+solve of the same objective is kept as ``method="trf"`` for reference.
 
 Initialization is from the outline's second moments (PCA axes; extents from the projections)
 and, as a second start when it disagrees, from ``cv2.minAreaRect``; ``eps`` starts from the
@@ -22,10 +23,12 @@ rotate by pi/2) and ``theta`` modulo pi in ``[-pi/2, pi/2)``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.special import gamma
 
-from perception._lm import batched_lm, robust_cost
+from perception._lm import robust_cost
 from retrieval.geometry import Superellipse
 
 __all__ = [
@@ -40,16 +43,21 @@ EPS_LO, EPS_HI = 0.05, 1.95
 
 _EPS_GRID = np.linspace(0.0, 2.0, 401)
 _RATIO_GRID = gamma(1 + _EPS_GRID / 2) ** 2 / gamma(1 + _EPS_GRID)  # decreasing 1 -> 0.5
+_NEG_RATIO_GRID = -_RATIO_GRID
 _TINY = 1e-300
 # |z| <= 12 keeps eps within 1e-5 of its bounds: beyond, the sigmoid is flat and the
 # iteration would only crawl.
+# Converged also when 4 accepted steps together gain less than 0.1 % of the cost: on recorded
+# frames such crawls (near-circles turning in angle) were the last 10-40 of up to 50
+# iterations, for a shape change of a few hundredths of a millimetre.
+_STALL = (4, 1e-3)
 _BOUNDS = (np.array([-np.inf] * 5 + [-12.0]), np.array([np.inf] * 5 + [12.0]))
 
 
 def eps_from_area_ratio(ratio):
     """Invert ``area / (4ab)`` of a superellipse to its exponent (clipped to the fit bounds)."""
-    e = np.interp(-float(ratio), -_RATIO_GRID, _EPS_GRID)
-    return float(np.clip(e, EPS_LO + 0.02, EPS_HI - 0.02))
+    e = float(np.interp(-float(ratio), _NEG_RATIO_GRID, _EPS_GRID))
+    return min(max(e, EPS_LO + 0.02), EPS_HI - 0.02)
 
 
 def canonical_params(a, b, theta):
@@ -70,8 +78,8 @@ def _eps_of(z):
 
 
 def _z_of(eps):
-    f = np.clip((eps - EPS_LO) / (EPS_HI - EPS_LO), 1e-6, 1 - 1e-6)
-    return float(np.log(f / (1.0 - f)))
+    f = min(max((float(eps) - EPS_LO) / (EPS_HI - EPS_LO), 1e-6), 1 - 1e-6)
+    return math.log(f / (1.0 - f))
 
 
 def _terms(x, pts, sw, jac=True):
@@ -102,29 +110,32 @@ def _terms(x, pts, sw, jac=True):
     u = (c * dx + s * dy) / a
     v = (c * dy - s * dx) / b
     au, av = np.abs(u), np.abs(v)
-    # Max-scaled terms: one of su, sv is 1, so the powers never overflow.
-    m = np.maximum(np.maximum(au, av), _TINY)
-    su, sv = au / m, av / m
-    su_, sv_ = np.maximum(su, _TINY), np.maximum(sv, _TINY)
-    lsu, lsv = np.log(su_), np.log(sv_)
-    tu, tv = np.exp(p * lsu), np.exp(p * lsv)
-    # A point exactly at the centre has su = sv = 0; keep it finite (it is far from the curve).
-    ssum = np.maximum(tu + tv, _TINY)
-    lss = np.log(ssum)
+    # Max-scaled: N = m (1 + q^p)^(1/p) with m = max(|u|, |v|) and q = min / max <= 1, so the
+    # power never overflows, and only the smaller coordinate needs one (one log and one exp
+    # per point instead of two each).
+    big = au >= av
+    m = np.maximum(np.where(big, au, av), _TINY)
+    # A point exactly at the centre has q = 0 / tiny; keep it finite (it is far from the curve).
+    q = np.maximum(np.where(big, av, au) / m, _TINY)
+    lq = np.log(q)
+    tq = np.exp(p * lq)
+    ssum = 1.0 + tq
+    lss = np.log1p(tq)
     root = np.exp(lss / p)
     n = m * root
     k = root / ssum
-    # dN/du = sign(u) (|u| / N)^(p - 1) = sign(u) su^(p-1) root / ssum; su^(p-1) = tu / su
-    # (0 at su = 0, as it should for p > 1).
-    nu = np.sign(u) * (tu / su_) * k
-    nv = np.sign(v) * (tv / sv_) * k
+    # dN/du = sign(u) (|u| / N)^(p - 1): k for the larger coordinate, q^(p-1) k = (tq / q) k
+    # for the smaller one (0 at q = 0, as it should for p > 1).
+    ks = (tq / q) * k
+    nu = np.sign(u) * np.where(big, k, ks)
+    nv = np.sign(v) * np.where(big, ks, k)
     gu, gv = nu / a, nv / b
     h = 1.0 / np.maximum(np.sqrt(gu * gu + gv * gv), 1e-12)
     swh = sw * h
     r = swh * (n - 1.0)
     if not jac:
         return r, None
-    dn_dp = n * ((tu * lsu + tv * lsv) / (p * ssum) - lss / (p * p))
+    dn_dp = n * ((tq * lq) / (p * ssum) - lss / (p * p))
     J = np.empty((r.shape[0], 6, r.shape[1]))
     J[:, 0] = -(gu * c - gv * s)
     J[:, 1] = -(gu * s + gv * c)
@@ -151,28 +162,39 @@ def _starts(pts):
     import cv2
 
     c = pts.mean(axis=0)
-    cov = np.cov((pts - c).T)
-    w, vec = np.linalg.eigh(cov)
-    th_pca = float(np.arctan2(vec[1, 1], vec[0, 1]))
+    d = pts - c
+    # Second moments and their principal axis in closed form (a 2x2 eigh per object cost
+    # more than the rest of the start).
+    sxx, syy, sxy = (d * d).sum(axis=0).tolist() + [float(d[:, 0] @ d[:, 1])]
+    half_tr, det_root = 0.5 * (sxx + syy), math.hypot(0.5 * (sxx - syy), sxy)
+    w_small, w_big = half_tr - det_root, half_tr + det_root
+    th_pca = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    p32 = pts.astype(np.float32)
+    rect = cv2.minAreaRect(p32)
+    th_rect = math.radians(rect[2])
+    area = abs(cv2.contourArea(cv2.convexHull(p32)))
+    ths = [th_pca, th_rect]
+    diff = abs(((th_pca - th_rect) + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+    if diff < math.radians(3.0):
+        ths = ths[:1]
+    cs = np.array([[math.cos(t), math.sin(t)] for t in ths])
+    # Outline extents along each start's two axes, all projections in one product.
+    axes = np.concatenate([cs, np.stack([-cs[:, 1], cs[:, 0]], axis=1)])  # (2 n_starts, 2)
+    proj = d @ axes.T
+    ns = len(ths)
+    lo = np.stack([proj.min(axis=0)[:ns], proj.min(axis=0)[ns:]], axis=1)
+    hi = np.stack([proj.max(axis=0)[:ns], proj.max(axis=0)[ns:]], axis=1)
+    mid = 0.5 * (lo + hi)
     starts = []
-    rect = cv2.minAreaRect(pts.astype(np.float32))
-    th_rect = np.deg2rad(rect[2])
-    hull = cv2.convexHull(pts.astype(np.float32))
-    area = abs(cv2.contourArea(hull))
-    for th in (th_pca, th_rect):
-        R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-        loc = (pts - c) @ R
-        lo, hi = loc.min(axis=0), loc.max(axis=0)
-        centre = c + R @ (0.5 * (lo + hi))
-        a, b = np.maximum(0.5 * (hi - lo), 1e-4)
+    for j, th in enumerate(ths):
+        (ct, st), (m0, m1) = cs[j], mid[j]
+        a, b = (max(0.5 * float(e), 1e-4) for e in (hi[j] - lo[j]))
         e0 = eps_from_area_ratio(area / (4 * a * b))
-        starts.append(np.array([centre[0], centre[1], th, np.log(a), np.log(b), _z_of(e0)]))
-    d = abs(((th_pca - th_rect) + np.pi / 4) % (np.pi / 2) - np.pi / 4)
-    if d < np.deg2rad(3.0):
-        starts = starts[:1]
+        centre = (c[0] + ct * m0 - st * m1, c[1] + st * m0 + ct * m1)
+        starts.append(np.array([centre[0], centre[1], th, math.log(a), math.log(b), _z_of(e0)]))
     # Near-isotropic outlines: a rotated square and a diamond look alike to the moments, so
     # both readings are tried (and all starts run to the end, see fit_superellipse).
-    isotropic = bool(w[0] > 0.7 * w[1])
+    isotropic = bool(w_small > 0.7 * w_big)
     if isotropic:
         for base in list(starts):
             s = base.copy()
@@ -325,11 +347,13 @@ def fit_superellipses(
     """Fit a superellipse to each outline, all objects and starts in one batched solve.
 
     Same model, starts, loss and start selection as :func:`fit_superellipse` with
-    ``method="trf"``. Solving the problems together replaces a ``least_squares`` call per
+    ``method="trf"``. Solving the problems in one call replaces a ``least_squares`` call per
     object and start, whose fixed per-call overhead dominated: on 40 recorded frames of 9
-    objects the fit took 41 ms of CPU per frame with ``least_squares`` and 12 ms batched
-    (same shared machine, same run). A winning fit that has not converged within the budget
-    is re-solved with the ``"trf"`` reference (a few in a thousand outlines).
+    objects the fit took 41 ms of CPU per frame with ``least_squares`` and 12 ms batched in
+    NumPy (same shared machine, same run); on 20 recorded frames this whole function took
+    15.5 ms per frame with the NumPy iteration and 7 ms with the compiled one (same run). A
+    winning fit that has not converged within the budget is re-solved with the ``"trf"``
+    reference (a few in a thousand outlines).
 
     Parameters
     ----------
@@ -381,21 +405,25 @@ def fit_superellipses(
     best_ok = np.zeros(n_obj, bool)
     best_rms = np.full(n_obj, np.inf)
 
+    # Numba loads with the compiled kernel: only where a fit runs, not on ``import perception``.
+    from perception._lm_jit import superellipse_lm
+
     def run(idx):
         idx = np.asarray(idx, int)
         if idx.size == 0:
             return
         own = owner[idx]
-        x, cost, conv, _ = batched_lm(
-            _terms,
+        x, cost, conv, _ = superellipse_lm(
             X0[idx],
-            (PTS[own], SW[own]),
+            PTS[own],
+            SW[own],
             loss=loss,
             f_scale=f_scale,
             max_iter=max_nfev,
             ftol=1e-5,
             xtol=1e-5,
             bounds=_BOUNDS,
+            stall=_STALL,
         )
         with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
             r, _ = _terms(x, PTS[own], SW[own], jac=False)

@@ -10,7 +10,9 @@ gradient of ``0.5 f_scale^2 sum rho(z)`` (the ``rho''`` curvature term is droppe
 Marquardt's ``lambda diag(J^T W J)``, so the steps are invariant to parameter scaling.
 
 One call replaces a Python-level ``scipy.optimize.least_squares`` run per problem, whose fixed
-per-call and per-iteration overhead dominated for problems of a few hundred residuals.
+per-call and per-iteration overhead dominated for problems of a few hundred residuals. The
+outline fit runs its compiled twin (:func:`perception._lm_jit.superellipse_lm`); this generic
+NumPy version is the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ def batched_lm(
     xtol=1e-6,
     lam0=1e-3,
     bounds=None,
+    stall=None,
 ):
     """Minimize the robust cost of every problem independently.
 
@@ -94,6 +97,12 @@ def batched_lm(
         test of ``scipy.optimize.least_squares``).
     lam0 : float
         Initial damping.
+    stall : tuple (int, float), optional
+        ``(k, tol)``: a problem has also converged when its last ``k`` accepted steps
+        together lowered its cost by less than ``tol * cost``. This stops problems that crawl
+        along a nearly flat valley (the angle of a near-circle) in many small decrements,
+        each above ``ftol``, which keep the slowest problem, and so every batched
+        iteration, running.
     bounds : tuple of two ndarray, shape (n,), optional
         Box the iterates are clipped to (projected steps): a parameter whose effect
         saturates (a sigmoid's argument) would otherwise drift without bound in tiny
@@ -125,6 +134,11 @@ def batched_lm(
         active = np.flatnonzero(ok)
         r, J, w = r[active], J[active], w[active]
         lam = np.full(active.size, float(lam0))
+        if stall is not None:
+            k_stall, stall_tol = int(stall[0]), float(stall[1])
+            # Cost before each of the last k accepted steps (a ring buffer per problem).
+            hist = np.full((n_prob, k_stall), np.inf)
+            n_acc = np.zeros(n_prob, int)
         eye = np.eye(n_par, dtype=bool)
         for _ in range(int(max_iter)):
             if active.size == 0:
@@ -169,6 +183,14 @@ def batched_lm(
             small = step <= xtol * (xtol + x_norm)
             done = (good & (c_old - c_try <= ftol * c_old)) | small
             idx_good = active[good]
+            if stall is not None and idx_good.size:
+                slot = n_acc[idx_good] % k_stall
+                oldest = hist[idx_good, slot]
+                hist[idx_good, slot] = c_old[good]
+                n_acc[idx_good] += 1
+                crawl = np.zeros(active.size, bool)
+                crawl[good] = oldest - c_try[good] < stall_tol * c_try[good]
+                done |= crawl
             x[idx_good] = x_try[good]
             cost[idx_good] = c_try[good]
             r[good], J[good], w[good] = r_try[good], J_try[good], w_try[good]

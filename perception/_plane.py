@@ -11,7 +11,10 @@ __all__ = ["fit_shelf_plane"]
 _MAX_PLANES = 4
 
 
-_REFINE_POINTS = 20000
+_REFINE_POINTS = 10000
+_FIRST_TRIALS = 24
+# Chance that RANSAC misses an all-inlier sample, given the measured inlier ratio: 1e-6.
+_CONFIDENCE = 1.0 - 1e-6
 
 
 def _refine(points, normal, offset, threshold):
@@ -19,7 +22,7 @@ def _refine(points, normal, offset, threshold):
 
     Iterating until the inlier set stops changing also makes the result independent of which
     RANSAC sample won (Open3D's RANSAC is multi-threaded, so not bit-reproducible). The
-    iteration runs on an evenly strided subset of at most 20 000 points (a plane has three
+    iteration runs on an evenly strided subset of at most 10 000 points (a plane has three
     parameters; more points only cost time); one last total-least-squares step then uses all
     inliers.
 
@@ -65,6 +68,37 @@ def _tls(q, normal):
     return n_new, -float(n_new @ c)
 
 
+def _iterations_needed(inlier_ratio, confidence=_CONFIDENCE):
+    """RANSAC trials for ``confidence`` that one 3-point sample is all inliers."""
+    p_good = float(np.clip(inlier_ratio, 1e-6, 1.0 - 1e-9)) ** 3
+    return int(np.ceil(np.log1p(-confidence) / np.log1p(-p_good)))
+
+
+def _ransac(pcd, params):
+    """Open3D RANSAC with the trial count adapted, deterministically, to the inlier ratio.
+
+    ``probability=1`` turns off Open3D's own early stop, whose moment depends on how its
+    threads interleave: with it the same points gave one of two planes from call to call.
+    Instead a short first run (``_FIRST_TRIALS``) measures the inlier ratio ``w`` of its best
+    plane, and RANSAC runs again with the standard count ``log(1 - c) / log(1 - w^3)``
+    (confidence ``c``, capped at ``params.plane_iterations``) only when the short run had
+    fewer. Both runs have a fixed trial count, so the result repeats exactly; the best plane
+    is refined by least squares afterwards, so a few trials lose no precision. On the shelf
+    points near the height-histogram peak ``w`` is high and the first run suffices; a cloud
+    where the board is a small part still gets the full count.
+    """
+    n_max = int(params.plane_iterations)
+    kw = dict(distance_threshold=float(params.plane_threshold), ransac_n=3, probability=1.0)
+    first = min(_FIRST_TRIALS, n_max)
+    model, inliers = pcd.segment_plane(num_iterations=first, **kw)
+    inliers = np.asarray(inliers, dtype=int)
+    need = min(_iterations_needed(inliers.size / max(len(pcd.points), 1)), n_max)
+    if need > first:
+        model, inliers = pcd.segment_plane(num_iterations=need, **kw)
+        inliers = np.asarray(inliers, dtype=int)
+    return model, inliers
+
+
 def fit_shelf_plane(points, camera_origin, params, rng=None):
     """Find the shelf as the largest admissible plane.
 
@@ -95,7 +129,7 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
     if n < 50:
         return None
     up = None if params.up is None else np.asarray(params.up, float) / np.linalg.norm(params.up)
-    pool = points
+    pool = None  # indices of the points RANSAC samples from (None: all)
     if up is not None:
         # A horizontal board puts a sharp peak in the histogram of heights along ``up``; RANSAC
         # then runs on the points near the highest peak, where the inlier ratio is high (on a
@@ -107,11 +141,19 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
             hist = np.bincount(((z - z_lo) / 0.005).astype(np.int64))
             k = int(np.argmax(hist))
             z0 = z_lo + 0.005 * (k + 0.5)
-            near = np.abs(z - z0) < 0.02
-            if near.sum() >= 50:
-                pool = points[near]
-    take = rng.choice(len(pool), size=min(len(pool), int(params.plane_samples)), replace=False)
-    sample = pool[take]
+            near = np.flatnonzero(np.abs(z - z0) < 0.02)
+            if near.size >= 50:
+                pool = near
+    n_pool = n if pool is None else len(pool)
+    # Without replacement by a partial shuffle of the pool's positions only when the pool is
+    # small; otherwise a few repeated points among thousands change nothing for RANSAC (and
+    # ``choice(replace=False)`` permutes the whole pool).
+    n_take = min(n_pool, int(params.plane_samples))
+    if n_take * 4 >= n_pool:
+        take = rng.choice(n_pool, size=n_take, replace=False)
+    else:
+        take = rng.integers(0, n_pool, size=n_take)
+    sample = points[take if pool is None else pool[take]]
     o3d.utility.random.seed(int(params.seed))
     remaining = np.ones(len(sample), dtype=bool)
     for _ in range(_MAX_PLANES):
@@ -119,16 +161,7 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
             return None
         cand = sample[remaining]
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cand))
-        model, inliers = pcd.segment_plane(
-            distance_threshold=float(params.plane_threshold),
-            ransac_n=3,
-            num_iterations=int(params.plane_iterations),
-            # probability 1 turns off Open3D's early stop, whose moment depends on how its
-            # threads interleave: with it the same points gave one of two planes from call
-            # to call. All iterations run, and the best by (fitness, rmse) wins.
-            probability=1.0,
-        )
-        inliers = np.asarray(inliers, dtype=int)
+        model, inliers = _ransac(pcd, params)
         if inliers.size < max(50, 0.03 * len(sample)):
             return None
         normal = np.asarray(model[:3], float)

@@ -49,12 +49,15 @@ def validate_inputs(depth, intrinsics, camera_pose):
     ):
         raise ValidationError("depth", str(d.dtype), "expected a real-valued image (metres)")
     d = d.astype(np.float32, copy=True)
-    if np.any(d == -np.inf) or np.nanmin(np.where(np.isfinite(d), d, 0.0)) < 0:
-        bad = float(np.nanmin(np.where(np.isnan(d), 0.0, d)))
+    # NaN compares false: ``d < 0`` finds the negative values and -inf in one pass.
+    negative = d < 0
+    if negative.any():
+        bad = float(d[negative].min())
         raise ValidationError("depth", bad, "negative depth; use NaN or 0 for missing pixels")
-    d[~np.isfinite(d) | (d <= 0)] = np.nan
-    if not np.any(np.isfinite(d)):
+    ok = (d > 0) & (d < np.inf)
+    if not ok.any():
         raise ValidationError("depth", "all missing", "no valid depth pixel (all NaN/0/inf)")
+    d[~ok] = np.nan
     K = np.asarray(intrinsics, dtype=float)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise ValidationError("intrinsics", K.shape, "expected a finite 3x3 matrix")
@@ -75,6 +78,31 @@ def validate_inputs(depth, intrinsics, camera_pose):
     return d, K, T
 
 
+_GRID_CACHE = {}
+
+
+def _normalized_grid(shape, K):
+    """Normalized image coordinates ``(x/z, y/z)`` of every pixel, flat, for one camera.
+
+    The same camera takes every frame: the grid is computed once per (shape, intrinsics) and
+    gathered per frame, cheaper than the divisions and conversions it replaces. Up to four
+    cameras are kept; the arrays are read-only.
+    """
+    key = (tuple(shape), np.asarray(K, float).tobytes())
+    hit = _GRID_CACHE.get(key)
+    if hit is None:
+        h, w = shape
+        row, col = np.divmod(np.arange(h * w), w)
+        yn = (row - K[1, 2]) / K[1, 1]
+        xn = (col - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        xn.flags.writeable = False
+        yn.flags.writeable = False
+        if len(_GRID_CACHE) >= 4:
+            _GRID_CACHE.pop(next(iter(_GRID_CACHE)))
+        hit = _GRID_CACHE[key] = (xn, yn)
+    return hit
+
+
 def depth_to_points(depth, K, T):
     """Back-project valid pixels to world points.
 
@@ -93,13 +121,10 @@ def depth_to_points(depth, K, T):
     pixel : ndarray, shape (n,), int64
         Flat pixel index ``row * W + col`` of each point.
     """
-    h, w = depth.shape
     pixel = np.flatnonzero(np.isfinite(depth))
     z = depth.ravel()[pixel].astype(float)
-    col = (pixel % w).astype(float)
-    row = (pixel // w).astype(float)
-    yn = (row - K[1, 2]) / K[1, 1]
-    xn = (col - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+    xn_all, yn_all = _normalized_grid(depth.shape, K)
+    xn, yn = xn_all[pixel], yn_all[pixel]
     R, t = T[:3, :3], T[:3, 3]
     points = np.empty((pixel.size, 3))
     for i in range(3):  # three fused axpy's: ~2x faster than stacking then a matmul

@@ -35,12 +35,33 @@ def _disk(r):
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
+def _u8(mask):
+    """A boolean image as the 0/1 ``uint8`` image OpenCV takes: a view, not a copy."""
+    return np.ascontiguousarray(mask).view(np.uint8)
+
+
 def _member_lut(ids, n):
     """Boolean table over labels ``0..n-1``, True at ``ids``: ``lut[labels]`` is
     ``np.isin(labels, ids)`` for label images, by one gather instead of a set search."""
     lut = np.zeros(max(int(n), 1), bool)
     lut[ids] = True
     return lut
+
+
+def _ladder(dt, min_peak):
+    """The crop of ``dt`` that reaches ``min_peak`` (a pair of slices) and the descending
+    geometric ladder of levels from its top down to ``min_peak``; None if nothing reaches it."""
+    top = float(dt.max())
+    if top < min_peak:
+        return None
+    rows, cols = np.nonzero(dt >= min_peak)
+    crop = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
+    n_lev = int(np.floor(np.log(min_peak / top) / np.log(_LEVEL_FACTOR))) + 1
+    levels = top * _LEVEL_FACTOR ** np.arange(1, n_lev + 1)
+    levels = levels[levels >= min_peak]
+    if levels.size == 0 or levels[-1] > min_peak:
+        levels = np.append(levels, min_peak)
+    return crop, levels
 
 
 def _split_markers(dt, ratio, min_peak):
@@ -51,52 +72,70 @@ def _split_markers(dt, ratio, min_peak):
     above ``t / ratio`` are distinct objects: each is frozen as a marker. Components whose
     peaks are close to the meeting level (ridge wiggles, rounded corners) are absorbed.
 
+    The tree is grown by a compiled union-find (:mod:`perception._tree_jit`);
+    :func:`_split_markers_levels` is the same analysis with one OpenCV labelling per level,
+    kept as its reference (and 5-10x slower).
+
     Returns
     -------
     markers : ndarray, shape dt.shape, int32
         0 unmarked, 1..M markers.
     """
+    from perception._tree_jit import tree_markers
+
+    full = np.zeros(dt.shape, np.int32)
+    ladder = _ladder(dt, min_peak)
+    if ladder is not None:
+        crop, levels = ladder
+        full[crop] = tree_markers(dt[crop], levels, ratio)
+    return full
+
+
+def _split_markers_levels(dt, ratio, min_peak):
+    """:func:`_split_markers` level by level: one connected-components labelling of
+    ``{dt >= t}`` per level of the ladder."""
     import cv2
 
     full = np.zeros(dt.shape, np.int32)
-    top = float(dt.max())
-    if top < min_peak:
+    ladder = _ladder(dt, min_peak)
+    if ladder is None:
         return full
-    rows, cols = np.nonzero(dt >= min_peak)
-    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-    dt = dt[r0:r1, c0:c1]
-    markers = full[r0:r1, c0:c1]  # a view: writes land in ``full``
-    n_lev = int(np.floor(np.log(min_peak / top) / np.log(_LEVEL_FACTOR))) + 1
-    levels = top * _LEVEL_FACTOR ** np.arange(1, n_lev + 1)
-    levels = levels[levels >= min_peak]
-    if levels.size == 0 or levels[-1] > min_peak:
-        levels = np.append(levels, min_peak)
-    # Work on the cells that reach the lowest level only (raster order, so sorted); each
-    # level only looks at its own cells (a small subset for the upper levels).
+    crop, levels = ladder
+    dt = np.ascontiguousarray(dt[crop])
+    markers = full[crop]  # a view: writes land in ``full``
+    # The cells that reach the lowest level, grouped by the first level they reach: the cells
+    # of level i are then a prefix and its ring (the cells new at level i) a slice, so each
+    # level costs one connected-components call plus work on its ring and components only.
     cells = np.flatnonzero(dt.ravel() >= min_peak)
     vals = dt.ravel()[cells].astype(np.float64)  # same dtype as peaks: ufunc.at fast path
+    first_level = np.searchsorted(-levels, -vals, side="left")  # smallest i: val >= levels[i]
+    # Few levels: a stable sort of 16-bit keys is a radix sort.
+    order = np.argsort(first_level.astype(np.uint16), kind="stable")
+    cells, vals = cells[order], vals[order]
+    ends = np.cumsum(np.bincount(first_level, minlength=levels.size))
     flat_markers = markers.ravel()
-    prev_lab, prev_cells, prev = None, None, {}
-    prev_t = np.inf
+    prev_labr, prev = None, {}
+    prev_rep = np.zeros(0, np.int64)  # one cell of each previous component (index = label)
+    k_prev = 0
     n_mark = 0
-    for t in levels:
-        n, lab_img = cv2.connectedComponents((dt >= t).astype(np.uint8), connectivity=8)
+    for t, k_t in zip(levels, ends.tolist(), strict=True):
+        n, lab_img = cv2.connectedComponents(_u8(dt >= t), connectivity=8)
         labr = lab_img.ravel()
-        above = vals >= t
-        cur_cells = cells[above]
-        lab = labr[cur_cells]
+        ring_cells, ring_vals = cells[k_prev:k_t], vals[k_prev:k_t]
+        ring_lab = labr[ring_cells]
         # Only components born at this level need their peak: all their cells are in the ring.
-        ring = above & (vals < prev_t)
         peaks = np.zeros(n)
-        np.maximum.at(peaks, labr[cells[ring]], vals[ring])
+        np.maximum.at(peaks, ring_lab, ring_vals)
+        # Every component holds a previous one or was born in the ring: one cell of each
+        # (any, whichever write lands) comes from those two small sets.
+        rep = np.zeros(n, np.int64)
+        rep[ring_lab] = ring_cells
         children = {}
-        if prev_lab is not None and prev:
-            # connectedComponents numbers labels in raster order of their first cell, so the
-            # first cells are where the label exceeds every label before it.
-            run = np.maximum.accumulate(prev_lab)
-            first = np.flatnonzero(prev_lab > np.concatenate([[0], run[:-1]]))
-            parents = labr[prev_cells[first]]
-            for cid, par in zip(prev_lab[first].tolist(), parents.tolist(), strict=True):
+        if prev:
+            ids = np.arange(1, len(prev_rep))
+            parents = labr[prev_rep[1:]]
+            rep[parents] = prev_rep[1:]
+            for cid, par in zip(ids.tolist(), parents.tolist(), strict=True):
                 children.setdefault(par, []).append(cid)
         cur = {}
         for k in range(1, n):
@@ -107,18 +146,25 @@ def _split_markers(dt, ratio, min_peak):
             strong = [c for c in kids if t < ratio * prev[c][0]]
             split = any(prev[c][1] for c in kids)
             if len(strong) + sum(prev[c][1] for c in kids if c not in strong) >= 2:
+                prev_cells = cells[:k_prev]
+                prev_lab = prev_labr[prev_cells]
                 for c in strong:
                     if not prev[c][1]:
                         n_mark += 1
                         flat_markers[prev_cells[prev_lab == c]] = n_mark
                 split = True
             cur[k] = (max(prev[c][0] for c in kids), split)
-        prev_lab, prev_cells, prev, prev_t = lab, cur_cells, cur, t
+        prev_labr, prev, prev_rep, k_prev = labr, cur, rep, k_t
+    # Components of the lowest level never split: one marker each, on their unmarked cells.
+    new_id = np.zeros(len(prev_rep), np.int32)
     for k, (_pk, split) in prev.items():
         if not split:
             n_mark += 1
-            sel = prev_cells[prev_lab == k]
-            flat_markers[sel[flat_markers[sel] == 0]] = n_mark
+            new_id[k] = n_mark
+    last = cells[:k_prev]
+    ids = new_id[prev_labr[last]]
+    fill = (ids > 0) & (flat_markers[last] == 0)
+    flat_markers[last[fill]] = ids[fill]
     markers[:] = flat_markers.reshape(markers.shape)
     return full
 
@@ -148,14 +194,14 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
         if not known.any():
             continue
         h_top = percentile_linear(h[known], 95)
-        face = (reg & (h >= h_top - band)).astype(np.uint8)
+        face = _u8(reg & (h >= h_top - band))
         n, lab, stats, _ = cv2.connectedComponentsWithStats(face, connectivity=8)
         big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_cells) + 1
         if big.size < 2:
             continue
         seeds = np.where(_member_lut(big, n)[lab], lab, 0)
         _, near = cv2.distanceTransformWithLabels(
-            (seeds == 0).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+            _u8(seeds == 0), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
         )
         lut = np.zeros(int(near.max()) + 1, np.int64)
         lut[near[seeds > 0]] = seeds[seeds > 0]
@@ -195,12 +241,12 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     h0 = np.where(valid, hm.height, 0.0).astype(np.float32)
     r_close = int(np.clip(np.ceil(spacing_cells), 1, 6))
     kc = _disk(r_close)
-    mask = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, kc)
+    mask = cv2.morphologyEx(_u8(valid), cv2.MORPH_CLOSE, kc)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _disk(1))
     # Small holes inside a blob are missing data (noise, removed outliers), not free space:
     # left open they ring themselves with false height jumps. Holes as large as a blob can
     # be real gaps enclosed by several objects and stay.
-    inv = (mask == 0).astype(np.uint8)
+    inv = _u8(mask == 0)
     n_h, hl, hs, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
     small_holes = np.flatnonzero(hs[:, cv2.CC_STAT_AREA] < params.min_blob_area / res**2)
     border = np.unique(np.concatenate([hl[0], hl[-1], hl[:, 0], hl[:, -1]]))
@@ -240,10 +286,10 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     # points along a blob's rim and lone noisy cells are neither, and would only thin the
     # blob (making false necks): keep jumps away from the rim and in components of 4+ cells.
     jump = ((hmax - hmin) > jump_thr) & (cv2.erode(mask, _disk(2)) > 0)
-    n_j, jl, js, _ = cv2.connectedComponentsWithStats(jump.astype(np.uint8), connectivity=8)
+    n_j, jl, js, _ = cv2.connectedComponentsWithStats(_u8(jump), connectivity=8)
     if n_j > 1:
         jump &= _member_lut(np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:], n_j)[jl]
-    core = ((mask > 0) & ~jump).astype(np.uint8)
+    core = _u8((mask > 0) & ~jump)
     dt = cv2.distanceTransform(core, cv2.DIST_L2, 5)
     markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
     n_mark = int(markers.max())
@@ -261,7 +307,7 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     # Give every remaining blob cell (jumps, watershed lines, thin parts) the nearest region.
     unassigned = (mask > 0) & (regions == 0)
     if unassigned.any() and (regions > 0).any():
-        src = (regions == 0).astype(np.uint8)
+        src = _u8(regions == 0)
         _, near = cv2.distanceTransformWithLabels(
             src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
         )

@@ -38,7 +38,8 @@ class PerceptionParams:
     plane_samples : int
         Points sub-sampled for RANSAC (the plane is then refined on all inliers).
     plane_iterations : int
-        RANSAC iterations.
+        Most RANSAC iterations; fewer run when the inlier ratio found by a short first run
+        makes them unnecessary (see :func:`perception._plane._ransac`).
     up : tuple of 3 floats or None
         Expected world direction of the shelf normal; planes tilted more than ``max_tilt_deg``
         from it are rejected (``None``: accept the largest plane).

@@ -148,6 +148,62 @@ def test_batched_lm_matches_scipy_trf_reference():
         assert footprint_iou(b.sq, t) > 0.97
 
 
+def _lm_problems(seed):
+    """Padded LM inputs of :func:`_outline_set` from every start, plus degenerate rows: a
+    start at the eps bound pushed outwards, and a start whose residuals are not finite."""
+    from perception._fit import _BOUNDS, _clean, _pad, _starts
+
+    pts, wts, _ = _outline_set(seed=seed)
+    clean = [_clean(p, w) for p, w in zip(pts, wts, strict=True)]
+    width = max(len(p) for p, _ in clean)
+    P = _pad([p for p, _ in clean], width, 0.0)
+    for i, (p, _) in enumerate(clean):
+        P[i, len(p) :] = p[0]
+    S = _pad([w for _, w in clean], width, 0.0)
+    x0, own = [], []
+    for i, (p, _) in enumerate(clean):
+        st_i, _ = _starts(p)
+        x0 += st_i
+        own += [i] * len(st_i)
+    x0, own = np.array(x0), np.array(own)
+    at_bound = x0[:1].copy()
+    at_bound[0, 5] = _BOUNDS[1][5]
+    broken = x0[:1].copy()
+    broken[0, 3] = np.nan
+    return np.vstack([x0, at_bound, broken]), P[np.r_[own, 0, 0]], S[np.r_[own, 0, 0]]
+
+
+@pytest.mark.parametrize("loss", ["soft_l1", "linear", "cauchy", "huber", "arctan"])
+def test_compiled_lm_matches_numpy_reference(loss):
+    """The compiled kernel runs the NumPy batched iteration problem by problem: the same
+    accepted steps, iteration counts and convergence flags, equal to round-off."""
+    from perception._fit import _BOUNDS, _STALL, _terms
+    from perception._lm import batched_lm
+    from perception._lm_jit import superellipse_lm
+
+    x0, P, S = _lm_problems(seed=2)
+    kw = dict(
+        loss=loss, f_scale=0.0015, max_iter=50, ftol=1e-5, xtol=1e-5, bounds=_BOUNDS, stall=_STALL
+    )
+    with np.errstate(all="ignore"):
+        ref = batched_lm(_terms, x0, (P, S), **kw)
+    got = superellipse_lm(x0, P, S, **kw)
+    ok = np.isfinite(ref[1])
+    assert not ok[-1] and np.isinf(got[1][-1]) and not got[2][-1]  # the broken start
+    np.testing.assert_allclose(got[0][ok], ref[0][ok], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got[1][ok], ref[1][ok], rtol=1e-9)
+    np.testing.assert_array_equal(got[2], ref[2])
+    np.testing.assert_array_equal(got[3], ref[3])
+    assert got[0][-2, 5] <= _BOUNDS[1][5]  # the bound holds
+
+
+def test_compiled_lm_rejects_unknown_loss():
+    from perception._lm_jit import superellipse_lm
+
+    with pytest.raises(ValueError, match="loss"):
+        superellipse_lm(np.zeros((1, 6)), np.zeros((1, 8, 2)), np.ones((1, 8)), loss="nope")
+
+
 def test_fit_superellipses_empty_and_mismatched_input():
     assert fit_superellipses([]) == []
     with pytest.raises(ValueError):

@@ -36,14 +36,20 @@ def test_batched_boundaries_equal_one_at_a_time():
 
 
 def test_cropped_object_masks_equal_full_image_compare():
+    from scipy.ndimage import find_objects
+
     rng = np.random.default_rng(0)
     lab = rng.integers(-1, 6, size=(60, 80)).astype(np.int32)
     lab[lab == 4] = 0  # label 4 absent: no box, empty mask
-    boxes = _label_boxes(lab, 6)
+    flat = np.flatnonzero(lab >= 0)
+    boxes = _label_boxes(flat, lab.ravel()[flat], 6, lab.shape[1])
     assert len(boxes) == 6 and boxes[3] is None
+    assert [b for b in boxes if b is not None] == [
+        b for b in find_objects(np.maximum(lab, 0), max_label=6) if b is not None
+    ]
     for k in range(1, 7):
         np.testing.assert_array_equal(_object_mask(lab, boxes[k - 1], k), lab == k)
-    assert _label_boxes(lab, 0) == []
+    assert _label_boxes(flat, lab.ravel()[flat], 0, lab.shape[1]) == []
 
 
 def _down_camera():
@@ -107,3 +113,35 @@ def test_top_edge_pairs_match_brute_force_regression(offset):
     assert uv.shape[1] == 2 and np.all(np.isfinite(uv))
     # The outside pixels are the shelf, farther than the face: no occlusion edge.
     assert not occluded.any()
+
+
+def _disc_fields(seed, n):
+    """Distance transforms of random overlapping discs: touching objects with necks."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        img = np.zeros((120, 160), np.uint8)
+        for _ in range(int(rng.integers(2, 9))):
+            centre = (int(rng.integers(10, 150)), int(rng.integers(10, 110)))
+            cv2.circle(img, centre, int(rng.integers(5, 30)), 1, -1)
+        dt = cv2.distanceTransform(img, cv2.DIST_L2, 5)
+        out.append((dt, float(rng.uniform(0.4, 0.8)), float(rng.uniform(2.0, 6.0))))
+    return out
+
+
+def test_compiled_component_tree_equals_levelled_labelling():
+    """The union-find tree gives the per-level labelling's markers, number for number (the
+    numbers order the segments); transposed and flipped fields change the scan order."""
+    from perception._segment import _split_markers, _split_markers_levels
+
+    n_split = 0
+    for dt, ratio, min_peak in _disc_fields(0, 40):
+        for field in (dt, np.ascontiguousarray(dt.T), np.ascontiguousarray(dt[::-1])):
+            ref = _split_markers_levels(field, ratio, min_peak)
+            np.testing.assert_array_equal(_split_markers(field, ratio, min_peak), ref)
+            n_split += ref.max() > 1
+    assert n_split > 60  # most fields hold several objects
+    flat = np.zeros((30, 30), np.float32)
+    assert not _split_markers(flat, 0.6, 4.0).any()
