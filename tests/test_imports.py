@@ -5,7 +5,16 @@ import sys
 
 import pytest
 
-HEAVY = ("pybullet", "cv2", "open3d", "ompl", "matplotlib", "ray", "movement_primitives")
+HEAVY = (
+    "pybullet",
+    "cv2",
+    "open3d",
+    "ompl",
+    "matplotlib",
+    "ray",
+    "movement_primitives",
+    "numba",
+)
 
 
 def _modules_after(stmt):
@@ -22,6 +31,8 @@ def _modules_after(stmt):
         "import retrieval.scenario, retrieval.validation",
         "import retrieval.planning",
         "import retrieval.cli",
+        "import perception",
+        "import robots",
     ],
 )
 def test_core_imports_no_heavy_library(stmt):
