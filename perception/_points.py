@@ -121,15 +121,17 @@ def depth_to_points(depth, K, T):
     pixel : ndarray, shape (n,), int64
         Flat pixel index ``row * W + col`` of each point.
     """
-    pixel = np.flatnonzero(np.isfinite(depth))
-    z = depth.ravel()[pixel].astype(float)
-    xn_all, yn_all = _normalized_grid(depth.shape, K)
-    xn, yn = xn_all[pixel], yn_all[pixel]
-    R, t = T[:3, :3], T[:3, 3]
-    points = np.empty((pixel.size, 3))
-    for i in range(3):  # three fused axpy's: ~2x faster than stacking then a matmul
-        points[:, i] = z * (R[i, 0] * xn + R[i, 1] * yn + R[i, 2]) + t[i]
-    return points, pixel
+    from perception._points_jit import backproject
+
+    xn, yn = _normalized_grid(depth.shape, K)
+    T = np.asarray(T, float)
+    return backproject(
+        np.ascontiguousarray(depth, np.float32),
+        xn,
+        yn,
+        np.ascontiguousarray(T[:3, :3]),
+        np.ascontiguousarray(T[:3, 3]),
+    )
 
 
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
@@ -157,6 +159,25 @@ def _smallest_rows(d, m):
             rows[j] = np.maximum(rows[i], rows[j])
             rows[i] = lo
     return np.stack(rows[:m])
+
+
+def _neighbour_means_numpy(p, flat, n_cells, offsets, m):
+    """:func:`perception._points_jit.neighbour_means` in array operations (its reference)."""
+    nb = flat[None, :] + offsets[:, None]
+    d2 = np.zeros(nb.shape, np.float32)
+    grid = np.empty(n_cells, np.float32)
+    for k in range(3):
+        grid.fill(np.nan)
+        grid[flat] = p[:, k]
+        dk = grid.take(nb) - p[:, k]
+        d2 += dk * dk
+    d2[np.isnan(d2)] = np.inf
+    near = np.sqrt(_smallest_rows(d2, m))
+    finite_nb = np.isfinite(near)
+    n_finite = finite_nb.sum(axis=0)
+    near = np.where(finite_nb, near, 0.0).sum(axis=0) / np.maximum(n_finite, 1)
+    near[n_finite < 2] = np.inf
+    return near
 
 
 def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=4, std_ratio=3.0):
@@ -203,21 +224,13 @@ def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=
     # precision at shelf range), read back for all 8 neighbours with one gather per axis.
     flat = (rows - r0 + 1) * gw + (cols - c0 + 1)
     p = (points[idx] - origin).astype(np.float32)
-    nb = flat[None, :] + np.array([dr * gw + dc for dr, dc in _NEIGHBOURS])[:, None]
-    d2 = np.zeros(nb.shape, np.float32)
-    grid = np.empty(gh * gw, np.float32)
-    for k in range(3):
-        grid.fill(np.nan)
-        grid[flat] = p[:, k]
-        dk = grid.take(nb) - p[:, k]
-        d2 += dk * dk
-    d2[np.isnan(d2)] = np.inf
     m = max(1, min(int(n_neighbors), 8))
-    near = np.sqrt(_smallest_rows(d2, m))
-    finite_nb = np.isfinite(near)
-    n_finite = finite_nb.sum(axis=0)
-    near = np.where(finite_nb, near, 0.0).sum(axis=0) / np.maximum(n_finite, 1)
-    near[n_finite < 2] = np.inf  # isolated pixels (no or one selected neighbour)
+    # Isolated pixels (no or one selected neighbour) get inf. Compiled: one pass over the
+    # points; :func:`_neighbour_means_numpy` is the same in array operations.
+    from perception._points_jit import neighbour_means
+
+    offsets = np.array([dr * gw + dc for dr, dc in _NEIGHBOURS], np.int64)
+    near = neighbour_means(p, flat.astype(np.int64), int(gh * gw), offsets, m)
     footprint = np.sqrt(np.einsum("nc,nc->n", p, p)) / (0.5 * (K[0, 0] + K[1, 1]))
     score = near / footprint
     finite = np.isfinite(score)

@@ -145,3 +145,49 @@ def test_compiled_component_tree_equals_levelled_labelling():
     assert n_split > 60  # most fields hold several objects
     flat = np.zeros((30, 30), np.float32)
     assert not _split_markers(flat, 0.6, 4.0).any()
+
+
+def test_compiled_point_loops_equal_their_array_versions():
+    """Back-projection and the outlier neighbour means, compiled, repeat the NumPy
+    expressions value for value (missing pixels, edges of the grid, isolated points)."""
+    from perception._points import (
+        _NEIGHBOURS,
+        _neighbour_means_numpy,
+        _normalized_grid,
+        depth_to_points,
+    )
+    from perception._points_jit import neighbour_means
+
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.4, 0.9, (48, 64)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = np.nan
+    K = np.array([[300.0, 0.5, 31.0], [0.0, 310.0, 23.5], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    T[:3, 3] = (0.1, -0.2, 0.7)
+    pts, pix = depth_to_points(depth, K, T)
+    xn, yn = _normalized_grid(depth.shape, K)
+    want_pix = np.flatnonzero(np.isfinite(depth))
+    z = depth.ravel()[want_pix].astype(float)
+    want = np.stack(
+        [
+            z * (T[i, 0] * xn[want_pix] + T[i, 1] * yn[want_pix] + T[i, 2]) + T[i, 3]
+            for i in range(3)
+        ],
+        axis=1,
+    )
+    np.testing.assert_array_equal(pix, want_pix)
+    np.testing.assert_array_equal(pts, want)
+
+    h, w = depth.shape
+    gw, gh = w + 2, h + 2
+    rows, cols = np.divmod(pix, w)
+    flat = (rows + 1) * gw + (cols + 1)
+    p = (pts - T[:3, 3]).astype(np.float32)
+    offsets = np.array([dr * gw + dc for dr, dc in _NEIGHBOURS], np.int64)
+    for m in (1, 4, 8):
+        got = neighbour_means(p, flat, gh * gw, offsets, m)
+        ref = _neighbour_means_numpy(p, flat, gh * gw, offsets, m)
+        np.testing.assert_array_equal(got, ref)
+        # One neighbour is never enough (inf); with more, isolated points are inf.
+        assert np.isinf(got).all() if m == 1 else np.isinf(got).any() and np.isfinite(got).any()

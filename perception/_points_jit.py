@@ -1,0 +1,109 @@
+"""Compiled per-pixel loops of the point stage (Numba): back-projection and the neighbour
+distances of the organized outlier removal.
+
+Both repeat, value for value, the NumPy expressions they replace in :mod:`perception._points`
+(same operations in the same order and precision, no fused multiply-adds): one pass over the
+pixels instead of a dozen whole-image array operations and temporaries. Compiled on first use
+and cached next to this file.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["backproject", "neighbour_means"]
+
+
+@numba.njit(cache=True)
+def backproject(depth, xn, yn, R, t):
+    """World points and flat pixel indices of the finite pixels of ``depth`` (row-major).
+
+    Parameters
+    ----------
+    depth : ndarray, shape (H, W), float32
+    xn, yn : ndarray, shape (H * W,)
+        Normalized image coordinates of every pixel.
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,)
+
+    Returns
+    -------
+    points : ndarray, shape (n, 3)
+    pixel : ndarray, shape (n,), int64
+    """
+    flat = depth.ravel()
+    n = 0
+    for f in range(flat.shape[0]):
+        if np.isfinite(flat[f]):
+            n += 1
+    points = np.empty((n, 3))
+    pixel = np.empty(n, np.int64)
+    j = 0
+    for f in range(flat.shape[0]):
+        v = flat[f]
+        if np.isfinite(v):
+            z = np.float64(v)
+            x, y = xn[f], yn[f]
+            for i in range(3):
+                points[j, i] = z * (R[i, 0] * x + R[i, 1] * y + R[i, 2]) + t[i]
+            pixel[j] = f
+            j += 1
+    return points, pixel
+
+
+@numba.njit(cache=True)
+def neighbour_means(p, flat, n_cells, offsets, m):
+    """Mean distance of each point to its ``m`` nearest selected 8-neighbours.
+
+    Parameters
+    ----------
+    p : ndarray, shape (n, 3), float32
+        Points (relative to the camera).
+    flat : ndarray, shape (n,), int64
+        Each point's cell in a padded grid of ``n_cells`` cells (neighbours never fall off).
+    offsets : ndarray, shape (8,), int64
+        Flat offsets of the 8 neighbours in that grid.
+    m : int
+        Neighbours averaged (1..8).
+
+    Returns
+    -------
+    near : ndarray, shape (n,)
+        ``inf`` for points with fewer than two selected neighbours.
+    """
+    n = p.shape[0]
+    where = np.full(n_cells, -1, np.int64)
+    for i in range(n):
+        where[flat[i]] = i
+    near = np.empty(n)
+    d = np.empty(8, np.float32)
+    inf32 = np.float32(np.inf)
+    for i in range(n):
+        for q in range(8):
+            j = where[flat[i] + offsets[q]]
+            if j < 0:
+                d[q] = inf32
+                continue
+            s = np.float32(0.0)
+            for k in range(3):
+                dk = p[j, k] - p[i, k]
+                s += dk * dk
+            d[q] = s
+        # Insertion sort of the 8 squared distances.
+        for q in range(1, 8):
+            v = d[q]
+            r = q - 1
+            while r >= 0 and d[r] > v:
+                d[r + 1] = d[r]
+                r -= 1
+            d[r + 1] = v
+        total = np.float32(0.0)
+        count = 0
+        for q in range(m):
+            v = np.sqrt(d[q])
+            if np.isfinite(v):
+                total += v
+                count += 1
+        near[i] = np.float64(total) / np.float64(max(count, 1)) if count >= 2 else np.inf
+    return near
