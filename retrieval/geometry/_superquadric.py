@@ -15,7 +15,7 @@ accuracy is tested on ``[0.05, 1.9]``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -40,11 +40,41 @@ _LOG_F_MAX = 700.0
 
 def _lp_norm(v, p, axis=-1):
     """Stable lp norm along ``axis`` (max-scaled so that large p neither over- nor underflows)."""
+    if axis == -1 and np.shape(v)[-1] <= 3:
+        return _lp_norm_last(v, p)
     a = np.abs(v)
     m = np.max(a, axis=axis, keepdims=True)
     safe = np.where(m > 0, m, 1.0)
     s = np.sum((a / safe) ** p, axis=axis, keepdims=True) ** (1.0 / p)
     return np.squeeze(m * s, axis=axis)
+
+
+def _lp_norm_last(v, p):
+    """:func:`_lp_norm` over a short last axis (``p`` with a trailing axis of length 1)."""
+    p = np.asarray(p, float)
+    v = np.asarray(v)
+    return _lp_cols([v[..., i] for i in range(v.shape[-1])], p[..., 0] if p.ndim else p)
+
+
+def _lp_cols(cols, p):
+    """:func:`_lp_norm` of the vectors whose coordinates are ``cols`` (``p`` without the axis).
+
+    The same operations in the same order as the axis reduction (bit-identical results),
+    without the reductions and keepdims broadcasts along an axis of length 2 or 3 that
+    dominated the cost of small-array calls.
+    """
+    if all(np.ndim(c) == 0 for c in cols):
+        # numpy's 0-d arithmetic takes other code paths (last-bit differences): keep arrays.
+        return _lp_cols([np.reshape(c, 1) for c in cols], np.reshape(p, 1))[0]
+    a = [np.abs(c) for c in cols]
+    m = a[0]
+    for c in a[1:]:
+        m = np.maximum(m, c)
+    safe = np.where(m > 0, m, 1.0)
+    s = (a[0] / safe) ** p
+    for c in a[1:]:
+        s = s + (c / safe) ** p
+    return m * s ** (1.0 / p)
 
 
 def gauge_local(t, eps):
@@ -62,20 +92,31 @@ def gauge_local(t, eps):
     N : ndarray, shape (...)
     """
     eps = np.asarray(eps, dtype=float)
+    t = np.asarray(t)
     p1 = 2.0 / eps[..., 0]
     if t.shape[-1] == 2:
-        return _lp_norm(t, p1[..., None])
+        return _lp_cols([t[..., 0], t[..., 1]], p1)
     p2 = 2.0 / eps[..., 1]
-    r = _lp_norm(t[..., :2], p2[..., None])
-    return _lp_norm(np.stack([r, t[..., 2]], -1), p1[..., None])
+    r = _lp_cols([t[..., 0], t[..., 1]], p2)
+    return _lp_cols([r, t[..., 2]], p1)
+
+
+def _dual_cols(cols, q):
+    """Maximizer over the unit lp ball of ``y . w`` (p = q / (q - 1)), as columns, with the
+    dual norm (``w`` given by its coordinate columns, ``q`` without the axis)."""
+    if all(np.ndim(c) == 0 for c in cols):
+        y, n = _dual_cols([np.reshape(c, 1) for c in cols], np.reshape(q, 1))
+        return [v[0] for v in y], n[0]
+    n = _lp_cols(cols, q)
+    safe = np.where(n > 0, n, 1.0)
+    e = q - 1.0
+    return [np.sign(c) * (np.abs(c) / safe) ** e for c in cols], n
 
 
 def _dual_point(w, q):
     """Maximizer over the unit lp ball of ``y . w`` (p = q / (q - 1)), with the dual norm."""
-    n = _lp_norm(w, q[..., None])
-    safe = np.where(n > 0, n, 1.0)[..., None]
-    y = np.sign(w) * (np.abs(w) / safe) ** (q[..., None] - 1.0)
-    return y, n
+    y, n = _dual_cols([w[..., i] for i in range(w.shape[-1])], q)
+    return np.stack(np.broadcast_arrays(*y), -1), n
 
 
 def support_local(w, eps):
@@ -97,34 +138,45 @@ def support_local(w, eps):
         Maximizer in normalized coordinates (multiply by ``a`` for the local support point).
     """
     eps = np.asarray(eps, dtype=float)
+    w = np.asarray(w)
     q1 = 2.0 / (2.0 - eps[..., 0])
     if w.shape[-1] == 2:
-        y, h = _dual_point(w, q1)
-        return h, y
+        y, h = _dual_cols([w[..., 0], w[..., 1]], q1)
+        return h, np.stack(np.broadcast_arrays(*y), -1)
     q2 = 2.0 / (2.0 - eps[..., 1])
-    yi, r = _dual_point(w[..., :2], q2)
-    yo, h = _dual_point(np.stack([r, w[..., 2]], -1), q1)
-    y = np.concatenate([yi * yo[..., :1], yo[..., 1:]], axis=-1)
+    (yx, yy), r = _dual_cols([w[..., 0], w[..., 1]], q2)
+    (yr, yz), h = _dual_cols([r, w[..., 2]], q1)
+    y = np.stack(np.broadcast_arrays(yx * yr, yy * yr, yz), -1)
     return h, y
 
 
 def _gauge_gradient_local(t, eps):
     """Gradient of the gauge with respect to ``t``; shape (..., d)."""
     eps = np.asarray(eps, dtype=float)
+    t = np.asarray(t)
+    if t.ndim == 1 and eps.ndim == 1:
+        return _gauge_gradient_local(t[None], eps[None])[0]
     p1 = 2.0 / eps[..., 0]
     if t.shape[-1] == 2:
-        n = _lp_norm(t, p1[..., None])
-        safe = np.where(n > 0, n, 1.0)[..., None]
-        return np.sign(t) * (np.abs(t) / safe) ** (p1[..., None] - 1.0)
+        cols = [t[..., 0], t[..., 1]]
+        n = _lp_cols(cols, p1)
+        safe = np.where(n > 0, n, 1.0)
+        e = p1 - 1.0
+        g = [np.sign(c) * (np.abs(c) / safe) ** e for c in cols]
+        return np.stack(np.broadcast_arrays(*g), -1)
     p2 = 2.0 / eps[..., 1]
-    r = _lp_norm(t[..., :2], p2[..., None])
-    n = _lp_norm(np.stack([r, t[..., 2]], -1), p1[..., None])
+    tx, ty, tz = t[..., 0], t[..., 1], t[..., 2]
+    r = _lp_cols([tx, ty], p2)
+    n = _lp_cols([r, tz], p1)
     sn = np.where(n > 0, n, 1.0)
-    sr = np.where(r > 0, r, 1.0)[..., None]
-    d_r = (r / sn) ** (p1 - 1.0)
-    d_z = np.sign(t[..., 2]) * (np.abs(t[..., 2]) / sn) ** (p1 - 1.0)
-    d_xy = d_r[..., None] * np.sign(t[..., :2]) * (np.abs(t[..., :2]) / sr) ** (p2[..., None] - 1.0)
-    return np.concatenate([d_xy, d_z[..., None]], axis=-1)
+    sr = np.where(r > 0, r, 1.0)
+    e1 = p1 - 1.0
+    e2 = p2 - 1.0
+    d_r = (r / sn) ** e1
+    d_z = np.sign(tz) * (np.abs(tz) / sn) ** e1
+    d_x = d_r * np.sign(tx) * (np.abs(tx) / sr) ** e2
+    d_y = d_r * np.sign(ty) * (np.abs(ty) / sr) ** e2
+    return np.stack(np.broadcast_arrays(d_x, d_y, d_z), -1)
 
 
 def _check_points(points, dim, name="points"):
@@ -213,7 +265,7 @@ class _SQMixin:
         t = self.to_local(pts) / self.axes
         g = _gauge_gradient_local(t, self.eps_array) / self.axes
         g = g @ self.rotation.T
-        g /= np.linalg.norm(g, axis=-1, keepdims=True)
+        g /= _row_norms(g)[..., None]
         return g[0] if single else g
 
     # -- support ----------------------------------------------------------------------------
@@ -260,6 +312,23 @@ class _SQMixin:
         return t_dirs / n[..., None]
 
 
+def _row_norms(x):
+    """``np.linalg.norm(x, axis=-1)`` for a short last axis, column by column (same bits)."""
+    s = x[..., 0] * x[..., 0]
+    for k in range(1, x.shape[-1]):
+        s = s + x[..., k] * x[..., k]
+    return np.sqrt(s)
+
+
+@lru_cache(maxsize=16)
+def _circle_table(m):
+    """Ray angles ``phi`` (m + 1, over a full turn) and their unit directions (read-only)."""
+    phi = np.linspace(-np.pi, np.pi, m + 1)
+    dirs = np.stack([np.cos(phi), np.sin(phi)], -1)
+    phi.flags.writeable = dirs.flags.writeable = False
+    return phi, dirs
+
+
 def _arc_uniform_2d(sq, n, oversample=32):
     """``n`` boundary points of a superellipse, near-uniform in arc length.
 
@@ -268,10 +337,9 @@ def _arc_uniform_2d(sq, n, oversample=32):
     so every returned point lies on the boundary (gauge == 1 to round-off).
     """
     m = max(2048, oversample * n)
-    phi = np.linspace(-np.pi, np.pi, m + 1)
-    dirs = np.stack([np.cos(phi), np.sin(phi)], -1)
+    phi, dirs = _circle_table(m)
     pts = sq._radial_local(dirs) * sq.axes
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    seg = _row_norms(np.diff(pts, axis=0))
     s = np.concatenate([[0.0], np.cumsum(seg)])
     target = np.arange(n) * (s[-1] / n)
     phi_t = np.interp(target, s, phi)
@@ -279,33 +347,58 @@ def _arc_uniform_2d(sq, n, oversample=32):
     return sq._radial_local(d) * sq.axes
 
 
+@lru_cache(maxsize=16)
 def _fibonacci_sphere(n):
+    """``n`` near-uniform unit directions (read-only; cached: a pure function of ``n``)."""
     i = np.arange(n) + 0.5
     z = 1.0 - 2.0 * i / n
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     phi = np.pi * (1.0 + 5**0.5) * i
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
+    out = np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
+    out.flags.writeable = False
+    return out
 
 
-def _area_uniform_3d(sq, n, oversample=8):
+def _area_uniform_3d(sq, n, oversample=8, tables=None):
     """``n`` surface points of a superquadric with near-uniform area density.
 
     Candidates are Fibonacci directions projected onto the surface; each carries the area its
     projection covers (radial Jacobian times the axis scaling), and ``n`` of them are taken by
-    systematic resampling of those areas, which is deterministic.
+    systematic resampling of those areas, which is deterministic. The projected candidates
+    depend only on the exponents (and their number): ``tables``, a dict, shares them between
+    shapes of equal exponents.
     """
     m = max(4096, oversample * n)
-    d = _fibonacci_sphere(m)
-    t = sq._radial_local(d)
-    nt = _gauge_gradient_local(t, np.broadcast_to(sq.eps_array, t.shape[:-1] + (2,)))
-    nt /= np.linalg.norm(nt, axis=-1, keepdims=True)
-    r = np.linalg.norm(t, axis=-1)
-    radial = r**2 / np.maximum(np.einsum("ij,ij->i", nt, d), 1e-12)
-    stretch = np.linalg.norm(nt / sq.axes, axis=-1) * np.prod(sq.axes)
+    key = (m, float(sq.eps_array[0]), float(sq.eps_array[1]))
+    if tables is not None and key in tables:
+        t, nt, radial = tables[key]
+    else:
+        d = _fibonacci_sphere(m)
+        t = sq._radial_local(d)
+        nt = _gauge_gradient_local(t, np.broadcast_to(sq.eps_array, t.shape[:-1] + (2,)))
+        nt /= _row_norms(nt)[:, None]
+        r = _row_norms(t)
+        radial = r**2 / np.maximum(np.einsum("ij,ij->i", nt, d), 1e-12)
+        if tables is not None:
+            tables[key] = (t, nt, radial)
+    stretch = _row_norms(nt / sq.axes) * np.prod(sq.axes)
     w = radial * stretch
     c = np.cumsum(w)
     picks = np.searchsorted(c, (np.arange(n) + 0.5) * (c[-1] / n))
     return t[np.minimum(picks, m - 1)] * sq.axes
+
+
+def sample_boundaries(shapes, counts):
+    """``[s.sample_boundary(n) for s, n in zip(shapes, counts)]`` (default methods), with the
+    exponent-only part of the 3D sampling computed once per distinct exponent pair."""
+    tables = {}
+    out = []
+    for s, n in zip(shapes, counts, strict=True):
+        if s.dim == 3:
+            out.append(s.to_world(_area_uniform_3d(s, int(n), tables=tables)))
+        else:
+            out.append(s.sample_boundary(n))
+    return out
 
 
 @dataclass(frozen=True)

@@ -236,12 +236,14 @@ def _hyperplanes(groups, pair_data, n_obs):
         group_of[g] = k
     gi, gj = group_of[pairs[:, 0]], group_of[pairs[:, 1]]
     planes = []
-    best = {}
-    for p in np.nonzero(gi != gj)[0]:
-        key = (min(gi[p], gj[p]), max(gi[p], gj[p]))
-        if key not in best or gap[p] < gap[best[key]]:
-            best[key] = p
-    for (a, b), p in sorted(best.items()):
+    # Per group pair the member pair of least gap (the first such pair on ties), in group
+    # pair order.
+    sel = np.flatnonzero(gi != gj)
+    ka, kb = np.minimum(gi[sel], gj[sel]), np.maximum(gi[sel], gj[sel])
+    order = np.lexsort((sel, gap[sel], kb, ka))
+    head = np.r_[True, (np.diff(ka[order]) != 0) | (np.diff(kb[order]) != 0)] if sel.size else []
+    first = order[head]
+    for a, b, p in zip(ka[first], kb[first], sel[first], strict=True):
         oa, ob = pairs[p]
         n, pi, pj = nrm[p], pa[p], pb[p]
         if group_of[oa] != a:  # orient from group a to group b
@@ -269,14 +271,23 @@ def _interior_point(A, b):
 
 def _ring(points, normal=None):
     """Indices ordering points around their centroid (2D, or in the plane of ``normal``)."""
-    c = points.mean(axis=0)
+    # The same arithmetic as mean / linalg.norm (same bits), without their per-call overhead.
+    c = np.add.reduce(points, axis=0) / len(points)
     v = points - c
     if normal is None:
         ang = np.arctan2(v[:, 1], v[:, 0])
     else:
-        e1 = v[np.argmax(np.linalg.norm(v, axis=1))]
-        e1 = e1 / max(np.linalg.norm(e1), 1e-300)
-        e2 = np.cross(normal, e1)
+        sq = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]
+        e1 = v[np.argmax(np.sqrt(sq))]
+        e1 = e1 / max(np.sqrt(e1.dot(e1)), 1e-300)
+        # np.cross's own formula, without its per-call overhead (the same bits).
+        e2 = np.array(
+            [
+                normal[1] * e1[2] - normal[2] * e1[1],
+                normal[2] * e1[0] - normal[0] * e1[2],
+                normal[0] * e1[1] - normal[1] * e1[0],
+            ]
+        )
         ang = np.arctan2(v @ e2, v @ e1)
     return np.argsort(ang)
 
@@ -324,10 +335,8 @@ def _cell(group, seed, plane_arrays, lower, upper):
     tol = 1e-9 * scale
     act = np.abs(A @ V.T + b[:, None]) <= tol * 10  # (halfspaces, vertices)
     faces, face_planes = [], []
-    for f in range(len(H)):
+    for f in np.flatnonzero(act.sum(axis=1) >= d).tolist():
         vid = np.nonzero(act[f])[0]
-        if len(vid) < d:
-            continue
         if d == 2:
             if len(vid) > 2:
                 t = V[vid] @ np.array([-A[f, 1], A[f, 0]])
@@ -353,28 +362,35 @@ def _wall_planes(groups, cores, radius, lower, upper, wall_radius):
     """
     d = len(lower)
     planes = []
+    # Support of every core in the 2 d axis directions (+e0, -e0, +e1, ...), one call each:
+    # products with unit axis vectors are exact, so batching changes no bit.
+    dirs = np.repeat(np.eye(d), 2, axis=0) * np.tile([1.0, -1.0], d)[:, None]
+    sup = {}
+    for members in groups:
+        for i in members:
+            if i not in sup:
+                sup[i] = cores[i].support(dirs)
+    units = [(k, side, s * np.eye(d)[k]) for k in range(d) for side, s in enumerate((1.0, -1.0))]
     for g, members in enumerate(groups):
-        for k in range(d):
-            e = np.zeros(d)
-            e[k] = 1.0
-            for sgn, wall in ((1.0, upper[k]), (-1.0, lower[k])):
-                u = sgn * e
-                hs = [cores[i].support(u[None]) for i in members]
-                m = int(np.argmax([h[0][0] for h in hs]))
-                ext = hs[m][0][0] + radius
-                pt = hs[m][1][0] + radius * u
-                grown_wall = sgn * wall - wall_radius
-                off = 0.5 * (ext + grown_wall)
-                if ext >= grown_wall:
-                    continue
-                wp = pt.copy()
-                wp[k] = wall
-                wid = -1 - (2 * k + (0 if sgn > 0 else 1))
-                planes.append(
-                    Hyperplane(
-                        g, wid, members[m], wid, u, float(off), pt, wp, float(grown_wall - ext)
-                    )
+        hg = np.stack([sup[i][0] for i in members])
+        best = np.argmax(hg, axis=0)  # per direction the first member reaching farthest
+        for row, (k, side, u) in enumerate(units):
+            m = int(best[row])
+            sgn, wall = (1.0, upper[k]) if side == 0 else (-1.0, lower[k])
+            ext = hg[m, row] + radius
+            grown_wall = sgn * wall - wall_radius
+            if ext >= grown_wall:
+                continue
+            off = 0.5 * (ext + grown_wall)
+            pt = sup[members[m]][1][row] + radius * u
+            wp = pt.copy()
+            wp[k] = wall
+            wid = -1 - (2 * k + side)
+            planes.append(
+                Hyperplane(
+                    g, wid, members[m], wid, u.copy(), float(off), pt, wp, float(grown_wall - ext)
                 )
+            )
     return planes
 
 

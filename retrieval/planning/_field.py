@@ -19,10 +19,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from retrieval.geometry import SQArray, gauge_local
+from retrieval.geometry._superquadric import sample_boundaries
 
 __all__ = ["ClearanceField"]
 
 _K = 3
+_VOXELS_FROM = 20000  # points x obstacles of a query batch
 
 
 def _n_samples(shape, spacing):
@@ -34,6 +36,134 @@ def _n_samples(shape, spacing):
     area = 4 * np.pi * ((ax[0] * ax[1]) ** 1.6 + (ax[0] * ax[2]) ** 1.6 + (ax[1] * ax[2]) ** 1.6)
     area = (area / 3) ** (1 / 1.6) * 1.5
     return int(np.clip(np.ceil(area / spacing**2), 200, 6000))
+
+
+class _VoxelIndex:
+    """Conservative voxel look-ups that let :meth:`ClearanceField.core_distance` skip work.
+
+    Most query points (roadmap edge samples) have no boundary sample within the cap, yet a
+    KD-tree query costs about as much for them as for the others; and the bounding-sphere test
+    of every point against every obstacle is a dense (points x obstacles) pass. A grid of
+    voxels of size ``s`` over the samples (dilated by the cap) and the bounding spheres answers
+    both conservatively: a point whose voxel is ``far`` has no sample closer than ``cap``
+    (the voxel and every occupied one differ by more than ``cap / s`` voxels in a coordinate),
+    and the obstacles listed for a voxel include every bounding sphere that meets it. Exact
+    tests follow on what remains, so results are the same as without the index.
+    """
+
+    MAX_VOXELS = 1 << 18
+    MAX_SPHERE_ENTRIES = 1 << 21
+
+    def __init__(self, points, centres, radii, cap):
+        d = points.shape[1]
+        finite = bool(np.isfinite(cap)) and cap > 0
+        lo = (centres - radii[:, None]).min(axis=0)
+        hi = (centres + radii[:, None]).max(axis=0)
+        if finite:
+            lo = np.minimum(lo, points.min(axis=0) - cap)
+            hi = np.maximum(hi, points.max(axis=0) + cap)
+        # A margin for round-off: nothing near the box edges may fall outside the grid.
+        pad = 1e-6 * float((hi - lo).max()) + 1e-12
+        lo, hi = lo - pad, hi + pad
+        ext = float((hi - lo).max())
+        # A few voxels per boundary sample: a finer grid costs more to build than it saves.
+        nvox = min(self.MAX_VOXELS, max(4096, 8 * len(points)))
+        s = max(ext / nvox ** (1.0 / d), 1e-12)
+        if finite:
+            # Just above cap / j: the dilation below then reaches j voxels, cap + 1e-6 cap.
+            s = max(s, cap * (1.0 + 1e-6) / max(1, int(round(cap / s))))
+        self.lo, self.s = lo, s
+        self.shape = (np.floor((hi - lo) / s).astype(int) + 1).clip(1)
+        self.finite_cap = cap if finite else None
+        self.occ = None
+        self._near = {}
+        if finite:
+            self.occ = np.zeros(self.shape, bool)
+            idx, _ = self._index(points)
+            self.occ[tuple(idx.T)] = True
+        # Voxels of each bounding sphere's box, as (voxel, obstacle) lists sorted by voxel.
+        a, _ = self._index(centres - radii[:, None], clip=True)
+        b, _ = self._index(centres + radii[:, None], clip=True)
+        dims = b - a + 1
+        size = np.prod(dims, axis=1)
+        # Many large spheres: the dense test is as cheap (then ``sphere_pairs`` is unavailable).
+        self.sph_obs = self.sph_start = None
+        if size.sum() <= self.MAX_SPHERE_ENTRIES:
+            self._sphere_lists(a, dims, size)
+
+    def _sphere_lists(self, a, dims, size):
+        d = len(dims[0])
+        obs = np.repeat(np.arange(len(a)), size)
+        rest = np.arange(int(size.sum())) - np.repeat(np.cumsum(size) - size, size)
+        cell = np.empty((len(obs), d), int)
+        for k in range(d - 1, -1, -1):
+            dk = dims[obs, k]
+            cell[:, k] = a[obs, k] + rest % dk
+            rest //= dk
+        vox = np.ravel_multi_index(tuple(cell.T), self.shape)
+        order = np.argsort(vox, kind="stable")  # obstacles stay ascending within a voxel
+        self.sph_obs = obs[order]
+        counts = np.bincount(vox, minlength=int(np.prod(self.shape)))
+        self.sph_start = np.concatenate([[0], np.cumsum(counts)])
+
+    def _index(self, q, clip=False):
+        idx = np.floor((q - self.lo) / self.s).astype(int)
+        inside = np.all((idx >= 0) & (idx < self.shape), axis=1)
+        if clip:
+            idx = np.clip(idx, 0, self.shape - 1)
+        return idx, inside
+
+    def flat(self, q):
+        """Flat voxel index of each point (-1 outside the grid)."""
+        idx, inside = self._index(q)
+        out = np.full(len(q), -1)
+        if inside.any():
+            out[inside] = np.ravel_multi_index(tuple(idx[inside].T), self.shape)
+        return out
+
+    def _near_mask(self, cap):
+        # Cube dilation: a voxel more than ``reach`` voxels from every occupied one in some
+        # coordinate is more than ``reach * s > cap`` from every sample (1e-9: round-off).
+        reach = int(np.floor(cap / self.s * (1.0 + 1e-9))) + 1
+        if reach not in self._near:
+            if len(self._near) > 8:
+                self._near.clear()
+            near = self.occ
+            for ax in range(near.ndim):
+                near = _dilate_axis(near, reach, ax)
+            self._near[reach] = near.ravel()
+        return self._near[reach]
+
+    def may_be_near(self, flat, cap):
+        """Points that may have a boundary sample closer than ``cap`` (all when unknown)."""
+        if self.occ is None or not np.isfinite(cap):
+            return np.ones(len(flat), bool)
+        near = self._near_mask(cap)[np.maximum(flat, 0)]
+        # Outside the grid nothing is within the grid's own cap of a sample.
+        return np.where(flat >= 0, near, not cap <= self.finite_cap)
+
+    def sphere_pairs(self, flat):
+        """``(point, obstacle)`` candidate pairs, sorted by point then obstacle."""
+        ok = flat >= 0
+        f = np.where(ok, flat, 0)
+        a = self.sph_start[f]
+        cnt = np.where(ok, self.sph_start[f + 1] - a, 0)
+        ip = np.repeat(np.arange(len(flat)), cnt)
+        first = np.cumsum(cnt) - cnt
+        io = self.sph_obs[np.arange(int(cnt.sum())) - np.repeat(first - a, cnt)]
+        return ip, io
+
+
+def _dilate_axis(mask, reach, axis):
+    """Boolean dilation of ``mask`` by ``reach`` cells both ways along ``axis``."""
+    n = mask.shape[axis]
+    c = np.cumsum(mask, axis=axis, dtype=np.int32)
+    zero = np.zeros_like(np.take(c, [0], axis=axis))
+    c = np.concatenate([zero, c], axis=axis)
+    i = np.arange(n)
+    hi = np.take(c, np.minimum(i + reach + 1, n), axis=axis)
+    lo = np.take(c, np.maximum(i - reach, 0), axis=axis)
+    return hi > lo
 
 
 class ClearanceField:
@@ -67,8 +197,10 @@ class ClearanceField:
         self.m = len(self.shapes)
         if self.m:
             pts, nrm, ids = [], [], []
-            for i, s in enumerate(self.shapes):
-                p = s.sample_boundary(_n_samples(s, spacing))
+            counts = [_n_samples(s, spacing) for s in self.shapes]
+            for i, (s, p) in enumerate(
+                zip(self.shapes, sample_boundaries(self.shapes, counts), strict=True)
+            ):
                 pts.append(p)
                 nrm.append(s.normals(p))
                 ids.append(np.full(len(p), i))
@@ -78,9 +210,16 @@ class ClearanceField:
             self.tree = cKDTree(self.points)
             self.arr = SQArray.from_shapes(self.shapes)
             self.brad = np.array([s.bounding_radius for s in self.shapes])
+            self._voxel_index = None  # built on the first large query (see _voxels)
+
+    @property
+    def _voxels(self):
+        if self._voxel_index is None:
+            self._voxel_index = _VoxelIndex(self.points, self.arr.center, self.brad, self.cap)
+        return self._voxel_index
 
     # -- obstacles ---------------------------------------------------------------------------
-    def core_distance(self, points, cap=None, full_inside=True):
+    def core_distance(self, points, cap=None, full_inside=True, *, known_far=None, probe=None):
         """Estimated distance from each point to the nearest core (negative inside).
 
         Points farther than ``cap`` (default ``self.cap``) from every boundary sample get
@@ -90,20 +229,50 @@ class ClearanceField:
         candidates whose tangent planes the point lies behind (enough for body samples, whose
         neighbours cross the boundary).
 
+        ``known_far`` (bool, shape (n,)): points the caller knows to have no boundary sample
+        within ``cap`` (their KD-tree query is skipped). ``probe`` (> ``cap``): also return each
+        point's distance to its nearest boundary sample where below ``probe`` (else ``inf``),
+        which bounds that distance at nearby points (it is 1-Lipschitz); the other results are
+        the same as without it.
+
         Returns
         -------
         dist : ndarray, shape (n,)
         nearest : ndarray, shape (n,) int
             Index of the nearest obstacle (-1 without obstacles).
+        sample_dist : ndarray, shape (n,)
+            Only with ``probe``.
         """
         q = np.asarray(points, float).reshape(-1, self.dim)
         n = len(q)
         if self.m == 0 or n == 0:
-            return np.full(n, np.inf), np.full(n, -1)
+            out = np.full(n, np.inf), np.full(n, -1)
+            return out if probe is None else (*out, np.full(n, np.inf))
         k = min(_K, len(self.points))
         cap = self.cap if cap is None else cap
-        e, j = self.tree.query(q, k=k, distance_upper_bound=cap)
-        e, j = e.reshape(n, k), j.reshape(n, k)
+        bound = cap if probe is None else max(cap, probe)
+        # The voxel index pays off on large batches only (its look-ups cost a few calls).
+        vox = self._voxels.flat(q) if n * self.m >= _VOXELS_FROM else None
+        mask = np.ones(n, bool) if vox is None else self._voxels.may_be_near(vox, bound)
+        if known_far is not None:
+            mask &= ~np.asarray(known_far, bool)
+        if mask.all():
+            e, j = self.tree.query(q, k=k, distance_upper_bound=bound)
+            e, j = e.reshape(n, k), j.reshape(n, k)
+        else:
+            # The others have no sample within the cap: what the tree would answer for them.
+            ask = np.flatnonzero(mask)
+            e = np.full((n, k), np.inf)
+            j = np.full((n, k), len(self.points))
+            if ask.size:
+                ea, ja = self.tree.query(q[ask], k=k, distance_upper_bound=bound)
+                e[ask], j[ask] = ea.reshape(-1, k), ja.reshape(-1, k)
+        sample_dist = None
+        if probe is not None:
+            sample_dist = e[:, 0].copy()
+            # Exactly what a query bounded by the cap returns (neighbours closer than it).
+            beyond = e >= cap
+            e[beyond], j[beyond] = np.inf, len(self.points)
         dist = np.full(n, np.inf)
         nearest = np.full(n, -1)
         # Candidates come sorted by distance: a point whose nearest sample is beyond the cap has
@@ -138,10 +307,19 @@ class ClearanceField:
             # |q - c|^2 one coordinate at a time: the (n, m, d) difference array and einsum
             # dominated large queries (and a BLAS product is slow on a busy machine).
             c = self.arr.center
-            cd2 = np.square(q[:, :1] - c[None, :, 0])
-            for k_ in range(1, self.dim):
-                cd2 += np.square(q[:, k_ : k_ + 1] - c[None, :, k_])
-            ip, io = np.nonzero(cd2 <= (self.brad**2)[None])
+            if vox is None or self._voxels.sph_obs is None:
+                cd2 = np.square(q[:, :1] - c[None, :, 0])
+                for k_ in range(1, self.dim):
+                    cd2 += np.square(q[:, k_ : k_ + 1] - c[None, :, k_])
+                ip, io = np.nonzero(cd2 <= (self.brad**2)[None])
+            else:
+                # Candidate pairs from the voxel index, then the same exact test on those only.
+                ip, io = self._voxels.sphere_pairs(vox)
+                cd2 = np.square(q[ip, 0] - c[io, 0])
+                for k_ in range(1, self.dim):
+                    cd2 += np.square(q[ip, k_] - c[io, k_])
+                keep = cd2 <= np.square(self.brad)[io]
+                ip, io = ip[keep], io[keep]
         if ip.size:
             loc = np.einsum("nij,ni->nj", self.arr.rotation[io], q[ip] - self.arr.center[io])
             g = gauge_local(loc / self.arr.axes[io], self.arr.eps[io])
@@ -153,6 +331,8 @@ class ClearanceField:
                 dist[pi[order]] = np.minimum(dist[pi[order]], pen[order])
                 deeper = dist[pi] == pen
                 nearest[pi[deeper]] = oi[deeper]
+        if probe is not None:
+            return dist, nearest, sample_dist
         return dist, nearest
 
     def nearest_normal(self, points):
@@ -165,10 +345,17 @@ class ClearanceField:
 
     def wall_distance(self, points):
         q = np.asarray(points, float).reshape(-1, self.dim)
-        return np.minimum(q - self.lower, self.upper - q).min(axis=1)
+        # Column by column: the same minimum without the (n, d) temporaries and axis reduction.
+        out = np.minimum(q[:, 0] - self.lower[0], self.upper[0] - q[:, 0])
+        for k in range(1, self.dim):
+            out = np.minimum(out, np.minimum(q[:, k] - self.lower[k], self.upper[k] - q[:, k]))
+        return out
 
-    def point_clearance(self, points, walls=True):
+    def point_clearance(self, points, walls=True, *, known_far=None, probe=None):
         """Clearance of the reduced (point) robot: distance to the grown obstacles and walls.
+
+        ``known_far`` and ``probe`` as in :meth:`core_distance` (with ``probe`` the nearest
+        sample distance is returned third).
 
         Returns
         -------
@@ -177,13 +364,14 @@ class ClearanceField:
         nearest : ndarray, shape (n,) int
             Nearest obstacle index, or -1 where a wall is the nearest.
         """
-        d, nearest = self.core_distance(points)
+        res = self.core_distance(points, known_far=known_far, probe=probe)
+        d, nearest = res[0], res[1]
         c = d - self.radius
         if walls:
             w = self.wall_distance(points) - self.wall_radius
             nearest = np.where(w < c, -1, nearest)
             c = np.minimum(c, w)
-        return c, nearest
+        return (c, nearest) if probe is None else (c, nearest, res[2])
 
     # -- robot body --------------------------------------------------------------------------
     def body_clearance(self, robot, positions, rotations, above=None):
@@ -208,6 +396,16 @@ class ClearanceField:
         n = len(P)
         if n == 0:
             return np.zeros(0)
+        bp = robot.body_points
+        # Every body sample lies within ``rho`` of the centre (padded for round-off): a lower
+        # bound on the sampled body's wall distance, so the walls are only evaluated where
+        # they can be the minimum.
+        rho = float(np.sqrt(np.einsum("kd,kd->k", bp, bp).max()))
+        rho += 1e-9 * rho + 1e-12 * float(np.max(self.upper - self.lower))
+
+        def wall_bound(Q):
+            return np.minimum(Q - self.lower, self.upper - Q).min(axis=1) - rho
+
         if above is not None and self.m:
             # Every body point lies within r_max of the centre and the distance is 1-Lipschitz:
             # the centre's distance minus r_max bounds the body's (the slack absorbs the
@@ -223,25 +421,38 @@ class ClearanceField:
                 # A centre inside an obstacle is a collision even when the whole body is.
                 out[near] = np.minimum(self.body_clearance(robot, P[near], R[near]), dc[near])
             if far.any():
-                out[far] = np.minimum(out[far], self._body_walls(robot, P[far], R[far]))
+                # The walls can only lower a far pose's value where its centre is within the
+                # body's radius of one (the others keep their centre bound exactly).
+                fi = np.flatnonzero(far)
+                fi = fi[wall_bound(P[fi]) < out[fi]]
+                if fi.size:
+                    out[fi] = np.minimum(out[fi], self._body_walls(robot, P[fi], R[fi]))
             return out
         world = np.einsum("nij,kj->nki", R, robot.body_points) + P[:, None]
-        flat = world.reshape(-1, self.dim)
         if self.m:
-            d, _ = self.core_distance(flat, cap=robot.r_max, full_inside=False)
-            # The true surface bulges out between body samples by up to their sagitta.
-            body = (d.reshape(n, -1) - robot.body_sag[None]).min(axis=1)
             # Sharp obstacle features can poke in between body samples: test the obstacle's
             # own boundary samples near each pose against the body (gauge), and small
-            # obstacles wholly inside the body by their centres.
+            # obstacles wholly inside the body by their centres. Those poses are collisions
+            # (-1) whatever their body samples say, so only the others query the samples.
             inside = self._samples_inside_body(robot, P, R) | self._centres_inside_body(robot, P, R)
-            body = np.where(inside, -1.0, body)
+            body = np.full(n, -1.0)
+            out = np.flatnonzero(~inside)
+            if out.size:
+                flat = world[out].reshape(-1, self.dim)
+                d, _ = self.core_distance(flat, cap=robot.r_max, full_inside=False)
+                # The true surface bulges out between body samples by up to their sagitta.
+                body[out] = (d.reshape(len(out), -1) - robot.body_sag[None]).min(axis=1)
         else:
             body = np.full(n, np.inf)
-        lo = flat.reshape(n, -1, self.dim).min(axis=1) - self.lower
-        hi = self.upper - flat.reshape(n, -1, self.dim).max(axis=1)
-        wall = np.minimum(lo, hi).min(axis=1)
-        return np.minimum(body, wall)
+        # Only poses whose centre is within the body's radius of a wall can have the wall
+        # as their minimum; the sampled wall distance is computed for those only.
+        wi = np.flatnonzero(wall_bound(P) < body)
+        if wi.size:
+            pts = world[wi]
+            lo = pts.min(axis=1) - self.lower
+            hi = self.upper - pts.max(axis=1)
+            body[wi] = np.minimum(body[wi], np.minimum(lo, hi).min(axis=1))
+        return body
 
     def _body_walls(self, robot, P, R):
         world = np.einsum("nij,kj->nki", R, robot.body_points) + P[:, None]
@@ -256,7 +467,9 @@ class ClearanceField:
         if cnt.sum() == 0:
             return out
         ip = np.repeat(np.arange(len(P)), cnt)
-        js = np.concatenate([np.asarray(h, int) for h in hits])
+        from itertools import chain
+
+        js = np.fromiter(chain.from_iterable(hits), int, int(cnt.sum()))
         loc = np.einsum("nji,nj->ni", R[ip], self.points[js] - P[ip])
         eps = np.broadcast_to(robot.shape.eps_array, (len(ip), 2))
         g = gauge_local(loc / robot.shape.axes, eps)
