@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from retrieval.errors import ValidationError
-from retrieval.geometry import SQArray, distances, point_pair_distances, rot2
+from retrieval.geometry import SQArray, distances, gauge_local, point_pair_distances, rot2
 
 __all__ = [
     "densify",
@@ -35,14 +35,39 @@ def _as_poses(poses, dim):
         raise ValidationError("poses", f"shape {P.shape}", f"expected (n >= 1, {n})")
     if not np.all(np.isfinite(P)):
         raise ValidationError("poses", "non-finite", "poses must be finite")
+    if dim == 3 and np.any(np.linalg.norm(P[:, 3:], axis=1) < 1e-12):
+        raise ValidationError("poses", "zero quaternion", "quaternions must be non-zero")
     return P
+
+
+def _quat_mul(a, b):
+    """Hamilton products of scalar-last quaternions, shapes (n, 4)."""
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = b.T
+    return np.stack(
+        [
+            aw * bx + bw * ax + ay * bz - az * by,
+            aw * by + bw * ay + az * bx - ax * bz,
+            aw * bz + bw * az + ax * by - ay * bx,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=1,
+    )
+
+
+def _relative_quats(P):
+    """Unit quaternions of the poses and of the rotations between consecutive ones,
+    ``q_i^-1 q_(i+1)`` (what scipy's ``R[:-1].inv() * R[1:]`` gives, without its overhead on
+    thousands of densified poses)."""
+    Q = P[:, 3:] / np.linalg.norm(P[:, 3:], axis=1, keepdims=True)
+    return Q, _quat_mul(Q[:-1] * np.array([-1.0, -1.0, -1.0, 1.0]), Q[1:])
 
 
 def _segment_angles(P, dim):
     if dim == 2:
         return np.abs(np.diff(P[:, 2]))
-    R = Rotation.from_quat(P[:, 3:])
-    return (R[:-1].inv() * R[1:]).magnitude()
+    _, r = _relative_quats(P)
+    return 2.0 * np.arctan2(np.linalg.norm(r[:, :3], axis=1), np.abs(r[:, 3]))
 
 
 def densify(poses, dim, max_step=DEFAULT_MAX_STEP, max_angle=DEFAULT_MAX_ANGLE):
@@ -72,10 +97,15 @@ def densify(poses, dim, max_step=DEFAULT_MAX_STEP, max_angle=DEFAULT_MAX_ANGLE):
         th = P[seg, 2] + t * (P[seg + 1, 2] - P[seg, 2])
         out = np.column_stack([pos, th])
     else:
-        R = Rotation.from_quat(P[:, 3:])
-        rel = (R[:-1].inv() * R[1:]).as_rotvec()
-        q = (R[seg] * Rotation.from_rotvec(rel[seg] * t[:, None])).as_quat()
-        out = np.column_stack([pos, q])
+        # Slerp from each pose along the shortest rotation to the next.
+        Q, r = _relative_quats(P)
+        r = np.where(r[:, 3:] < 0, -r, r)
+        s = np.linalg.norm(r[:, :3], axis=1)
+        angle = 2.0 * np.arctan2(s, r[:, 3])
+        axis = r[:, :3] / np.where(s > 0, s, 1.0)[:, None]
+        half = 0.5 * t * angle[seg]
+        dq = np.column_stack([axis[seg] * np.sin(half)[:, None], np.cos(half)])
+        out = np.column_stack([pos, _quat_mul(Q[seg], dq)])
     return np.vstack([out, P[-1:]])
 
 
@@ -177,24 +207,164 @@ def _certified_minimum(n, s, exact, tol, stride):
     lower : ndarray, shape (n,)
         Certified lower bounds (equal to ``values`` where exact).
     """
-    vals = np.full(n, np.nan)
-    idx = np.unique(np.r_[np.arange(0, n, stride), n - 1])
-    while idx.size:
-        vals[idx] = exact(idx)
-        known = np.flatnonzero(~np.isnan(vals))
-        # Lower bound of every pose from the nearest exact pose on each side.
-        pos = np.searchsorted(known, np.arange(n))
-        left = known[np.clip(pos - 1, 0, len(known) - 1)]
-        right = known[np.clip(pos, 0, len(known) - 1)]
-        lower = np.maximum(vals[left] - np.abs(s - s[left]), vals[right] - np.abs(s - s[right]))
-        lower[known] = vals[known]
-        m = np.nanmin(vals)
-        idx = np.flatnonzero(np.isnan(vals) & ((lower < m - tol) | (lower <= 0.0)))
-        if idx.size and m <= 0.0:
-            # A collision is known: only poses before the first one still matter.
-            first = np.flatnonzero(vals <= 0.0)[0]
-            idx = idx[idx < first]
+    ((vals, lower),) = _certified_minima(n, [s], lambda idx: [exact(idx[0])], tol, stride)
     return vals, lower
+
+
+def _certified_minima(n, bounds, exact, tol, stride):
+    """:func:`_certified_minimum` for several quantities in lockstep.
+
+    Each round, ``exact(list of index arrays)`` evaluates every quantity at its own poses of
+    that round (one batched distance query for all of them); each quantity's sequence of
+    rounds is exactly the one :func:`_certified_minimum` would run for it alone.
+
+    Returns
+    -------
+    list of (values, lower), one per motion bound in ``bounds``.
+    """
+    k = len(bounds)
+    vals = [np.full(n, np.nan) for _ in range(k)]
+    lower = [None] * k
+    first = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+    idx = [first] * k
+    while any(i.size for i in idx):
+        res = exact(idx)
+        for q in range(k):
+            if idx[q].size:
+                vals[q][idx[q]] = res[q]
+                lower[q], idx[q] = _uncertified(vals[q], bounds[q], tol)
+    return list(zip(vals, lower, strict=True))
+
+
+def _uncertified(vals, s, tol):
+    """Lower bounds from the exact values so far and the poses they leave uncertified."""
+    n = len(vals)
+    known = np.flatnonzero(~np.isnan(vals))
+    # Lower bound of every pose from the nearest exact pose on each side.
+    pos = np.searchsorted(known, np.arange(n))
+    left = known[np.clip(pos - 1, 0, len(known) - 1)]
+    right = known[np.clip(pos, 0, len(known) - 1)]
+    lower = np.maximum(vals[left] - np.abs(s - s[left]), vals[right] - np.abs(s - s[right]))
+    lower[known] = vals[known]
+    m = np.nanmin(vals)
+    idx = np.flatnonzero(np.isnan(vals) & ((lower < m - tol) | (lower <= 0.0)))
+    if idx.size and m <= 0.0:
+        # A collision is known: only poses before the first one still matter.
+        first = np.flatnonzero(vals <= 0.0)[0]
+        idx = idx[idx < first]
+    return lower, idx
+
+
+class _ExactClearances:
+    """Exact body and point clearances at densified poses, both in one batched GJK per call.
+
+    Per pose only the obstacles that can be nearest are queried (bounding-sphere gap against
+    the smallest centre distance), as in :func:`body_clearances` and :func:`_point_clearance`.
+    Body values are GJK's certified lower bounds, point values its upper bounds (as before).
+    Every solved pair's normal is kept: a later pose starts its GJK from the normal of the
+    nearest solved pose with the same obstacle (a warm start; the result is certified either
+    way), which saves most iterations between anchors.
+    """
+
+    def __init__(self, robot, obstacles, D, dim, tol):
+        self.robot, self.D, self.dim, self.tol = robot, D, dim, tol
+        self.obs = SQArray.from_shapes(obstacles)
+        self.r_obs = np.array([o.bounding_radius for o in obstacles])
+        self.m = len(obstacles)
+        # Solved pairs per quantity: sorted keys pose * m + obstacle and their normals.
+        self.keys = [np.zeros(0, np.int64), np.zeros(0, np.int64)]
+        self.nrms = [np.zeros((0, dim)), np.zeros((0, dim))]
+
+    def _pairs(self, idx, rot=None):
+        """Candidate (pose, obstacle) pairs: those whose lower bound (centre gap minus the
+        bounding radii) does not exceed the pose's smallest upper bound. A pair's distance is
+        at most the gap between the two boundary points on the line through the centres
+        (radial distances from the closed-form gauges); ``rot``: the body's rotations, for
+        body pairs (points otherwise)."""
+        obs = self.obs
+        diff = obs.center[None] - self.D[idx, None, : self.dim]  # (n, m, d)
+        gap = np.linalg.norm(diff, axis=-1)
+        u = diff / np.where(gap > 0, gap, 1.0)[..., None]
+        loc = np.einsum("mji,nmj->nmi", obs.rotation, u) / obs.axes[None]
+        # Radial distance 1 / gauge; a zero gauge (coincident centres, u = 0) gives none.
+        g = gauge_local(loc, np.broadcast_to(obs.eps, loc.shape[:2] + (2,)))
+        ub = gap - 1.0 / np.where(g > 0, g, np.inf)
+        reach = 0.0
+        if rot is not None:
+            rb = self.robot
+            loc = np.einsum("nji,nmj->nmi", rot, u) / rb.axes
+            g = gauge_local(loc, np.broadcast_to(rb.eps_array, loc.shape[:2] + (2,)))
+            ub -= 1.0 / np.where(g > 0, g, np.inf)
+            reach = rb.bounding_radius
+        # Padded for round-off: only ever prunes pairs provably farther than another.
+        ub = np.maximum(ub, 0.0) + 1e-9 * (gap + self.r_obs[None])
+        lb = gap - reach - self.r_obs[None]
+        ip, io = np.nonzero(lb <= np.min(ub, axis=1, keepdims=True))
+        return lb, ip, io
+
+    def _init(self, q, poses, io, default):
+        """Warm-start directions: the normal of the nearest solved pose with that obstacle."""
+        keys, nrms = self.keys[q], self.nrms[q]
+        out = default
+        if keys.size == 0 or poses.size == 0:
+            return out
+        solved_pose = np.unique(keys // self.m)
+        pos = np.searchsorted(solved_pose, poses)
+        left = solved_pose[np.clip(pos - 1, 0, len(solved_pose) - 1)]
+        right = solved_pose[np.clip(pos, 0, len(solved_pose) - 1)]
+        near = np.where(np.abs(poses - left) <= np.abs(right - poses), left, right)
+        want = near * self.m + io
+        j = np.clip(np.searchsorted(keys, want), 0, len(keys) - 1)
+        hit = keys[j] == want
+        out = default.copy()
+        out[hit] = -nrms[j[hit]]
+        return out
+
+    def _store(self, q, poses, io, nrm):
+        keys = np.r_[self.keys[q], poses * self.m + io]
+        nrms = np.vstack([self.nrms[q], nrm])
+        order = np.argsort(keys, kind="stable")
+        self.keys[q], self.nrms[q] = keys[order], nrms[order]
+
+    def __call__(self, idx):
+        ib, it = idx
+        dim, robot, obs = self.dim, self.robot, self.obs
+        rot = pose_rotations(self.D[ib], dim)
+        lb_b, bp, bo = self._pairs(ib, rot)
+        lb_p, pp, po = self._pairs(it)
+        body_pose, pt_pose = ib[bp], it[pp]
+        body = SQArray.at_poses(robot, self.D[body_pose, :dim], rot[bp])
+        pts = self.D[pt_pose, :dim]
+        nb, n_pt = len(bp), len(pp)
+        # A point is the SQ with zero semi-axes: its support is its centre.
+        A = SQArray(
+            np.concatenate([body.axes, obs.axes[po]]),
+            np.concatenate([body.eps, obs.eps[po]]),
+            np.concatenate([body.rotation, obs.rotation[po]]),
+            np.concatenate([body.center, obs.center[po]]),
+        )
+        B = SQArray(
+            np.concatenate([obs.axes[bo], np.zeros((n_pt, dim))]),
+            np.concatenate([obs.eps[bo], np.ones((n_pt, 2))]),
+            np.concatenate([obs.rotation[bo], np.broadcast_to(np.eye(dim), (n_pt, dim, dim))]),
+            np.concatenate([obs.center[bo], pts]),
+        )
+        init = np.concatenate(
+            [
+                self._init(0, body_pose, bo, body.center - obs.center[bo]),
+                self._init(1, pt_pose, po, obs.center[po] - pts),
+            ]
+        )
+        # Only each pose's nearest obstacle matters: pairs provably farther stop early.
+        groups = np.concatenate([bp, len(ib) + pp])
+        res = distances(A, B, tol=self.tol, init=init, groups=groups)
+        self._store(0, body_pose, bo, res.normal[:nb])
+        self._store(1, pt_pose, po, res.normal[nb:])
+        out_b = np.maximum(lb_b, 0.0)
+        out_b[bp, bo] = np.maximum(res.distance[:nb] - res.gap[:nb], 0.0)
+        out_p = np.full(lb_p.shape, np.inf)
+        out_p[pp, po] = res.distance[nb:]
+        return [out_b.min(axis=1), out_p.min(axis=1)]
 
 
 def _orientation_error(scenario, pose, target, symmetric):
@@ -266,15 +436,15 @@ def check_path(
     n = len(D)
     robot = scenario.robot
     tol = 1e-3 * float(np.min(robot.axes)) if certified_tol is None else float(certified_tol)
-    # Workspace: the body's support along each box axis must stay inside (closed form, cheap).
-    body = SQArray.at_poses(robot, D[:, :dim], pose_rotations(D, dim))
+    # Workspace: the body's extent along each box axis must stay inside (closed-form support
+    # function; the body is centrally symmetric, so its extent is centre -/+ the same value).
+    body = SQArray.at_poses(robot, np.zeros((n, dim)), pose_rotations(D, dim))
     inside = np.ones(n, bool)
     for k in range(dim):
         e = np.zeros((n, dim))
         e[:, k] = 1.0
-        inside &= (body.support(e)[:, k] <= scenario.upper[k]) & (
-            body.support(-e)[:, k] >= scenario.lower[k]
-        )
+        h = body.support_values(e)
+        inside &= (D[:, k] + h <= scenario.upper[k]) & (D[:, k] - h >= scenario.lower[k])
     stride = max(1, int(np.ceil(np.min(robot.axes) / max(max_step, 1e-12))))
     if scenario.obstacles:
         s_body = _motion_bound(D, dim, robot.bounding_radius)
@@ -286,20 +456,11 @@ def check_path(
         )
         gjk_tol = max(1e-8, 0.1 * tol / size)
 
-        def exact_body(idx):
-            return _body_clearances(
-                robot, scenario.obstacles, D[idx], dim, tol=gjk_tol, lower=True
-            ).min(axis=1)
-
-        vals, lower = _certified_minimum(n, s_body, exact_body, 0.9 * tol, stride)
+        exact = _ExactClearances(robot, scenario.obstacles, D, dim, gjk_tol)
+        (vals, _), (pvals, _) = _certified_minima(
+            n, [s_body, _motion_bound(D, dim, 0.0)], exact, 0.9 * tol, stride
+        )
         min_body = float(np.nanmin(vals))
-        s_pt = _motion_bound(D, dim, 0.0)
-        obstacles = scenario.obstacles
-
-        def exact_point(idx):
-            return _point_clearance(obstacles, D[idx, :dim], tol=gjk_tol)
-
-        pvals, _ = _certified_minimum(n, s_pt, exact_point, 0.9 * tol, stride)
         min_point = float(np.nanmin(pvals))
         n_exact = int(np.sum(~np.isnan(vals)))
         collide = vals <= 0.0

@@ -17,7 +17,6 @@ from itertools import combinations
 import numpy as np
 
 from retrieval.errors import ValidationError
-from retrieval.geometry._superquadric import support_local
 
 __all__ = [
     "SQArray",
@@ -86,9 +85,12 @@ class SQArray:
 
     def support(self, u):
         """Support points of every row in its own direction ``u`` (n, d) -> (n, d)."""
-        w = np.einsum("nij,ni->nj", self.rotation, u) * self.axes
-        _, y = support_local(w, self.eps)
-        return np.einsum("nij,nj->ni", self.rotation, y * self.axes) + self.center
+        return _Support.of(self)(np.asarray(u, float).T).T
+
+    def support_values(self, u):
+        """Support function ``h(u) = max_x u . x`` of every row in its direction ``u``
+        (n, d) -> (n,): the extent of each shape along ``u``, without the support points."""
+        return _Support.of(self).value(np.asarray(u, float).T)
 
     @property
     def size(self):
@@ -180,100 +182,71 @@ def _solve_face(W, face, active):
     return v, mask, valid
 
 
-def _closest_on_simplex_2d(W, active):
-    """:func:`_closest_on_simplex` for 2D simplices (3 slots), written out per face.
+def _dot(a, b):
+    """Row-wise dot product of column-layout vectors ``(d, m)`` -> ``(m,)``."""
+    out = a[0] * b[0]
+    for i in range(1, len(a)):
+        out += a[i] * b[i]
+    return out
 
-    The same faces, formulas, thresholds and tie order as the generic code (vertex 0, edges
-    0-1 and 0-2, the triangle), with a fraction of its array operations: 2D GJK spends most of
-    its time here.
+
+def _simplex_cols(W, act):
+    """Closest point to the origin on each simplex, in column layout (the GJK workhorse).
+
+    ``W`` (k, d, m): slot 0 holds the newest support point (always active), ``act`` (k, m)
+    the active slots. The faces through slot 0 are tried in :data:`_FACES` order with the
+    formulas and thresholds of :func:`_solve_face` (the first strictly nearest valid face
+    wins). Column layout: every operation works on whole ``(m,)`` or ``(d, m)`` rows, so a
+    batch costs a few dozen NumPy calls instead of hundreds of small-axis reductions.
+
+    Returns
+    -------
+    v : ndarray, shape (d, m)
+    lam : ndarray, shape (k, m)
+        Barycentric weights of the chosen face (0 off the face); ``lam > 1e-14`` is the new
+        active set.
     """
-    w0 = W[:, 0]
-    x0, y0 = w0[:, 0], w0[:, 1]
-    best = x0 * x0 + y0 * y0
+    k, d, m = W.shape
+    w0 = W[0]
+    E = W[1:] - w0  # (k-1, d, m)
+    G = (E[:, None] * E[None]).sum(axis=2)  # (k-1, k-1, m)
+    rhs = -(E * w0).sum(axis=1)  # (k-1, m)
+    best = _dot(w0, w0)
     v_best = w0.copy()
-    mask_best = np.zeros(active.shape, dtype=bool)
-    mask_best[:, 0] = True
-    E = W[:, 1:] - w0[:, None]  # (m, 2, 2): edges from the newest point
-    G = np.einsum("mid,mjd->mij", E, E)
-    rhs = -np.einsum("mid,md->mi", E, w0)
-    for j in (1, 2):
-        det = G[:, j - 1, j - 1]
-        x = rhs[:, j - 1] / np.where(det > 0, det, 1.0)
-        l0 = 1.0 - x
-        v = w0 + x[:, None] * E[:, j - 1]
-        valid = active[:, j] & (det > 1e-14 * (det + 1e-300)) & (l0 >= -1e-12) & (x >= -1e-12)
-        n2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
+    lam = np.zeros((k, m))
+    lam[0] = 1.0
+
+    def take(v, valid, weights):
+        nonlocal best, v_best, lam
+        if not valid.any():
+            return
+        n2 = _dot(v, v)
         better = valid & (n2 < best)
-        if better.any():
-            best = np.where(better, n2, best)
-            v_best[better] = v[better]
-            mask_best[better] = False
-            mask_best[better, 0] = l0[better] > 1e-14
-            mask_best[better, j] = x[better] > 1e-14
-    a, b, c = G[:, 0, 0], G[:, 0, 1], G[:, 1, 1]
-    det = a * c - b * b
-    sd = np.where(np.abs(det) > 0, det, 1.0)
-    r0, r1 = rhs[:, 0], rhs[:, 1]
-    x1 = (c * r0 - b * r1) / sd
-    x2 = (a * r1 - b * r0) / sd
-    l0 = 1.0 - (x1 + x2)
-    scale = a + c + 1e-300
-    valid = (
-        active[:, 1]
-        & active[:, 2]
-        & (np.abs(det) > 1e-12 * scale**2)
-        & (l0 >= -1e-12)
-        & (x1 >= -1e-12)
-        & (x2 >= -1e-12)
-    )
-    v = w0 + x1[:, None] * E[:, 0] + x2[:, None] * E[:, 1]
-    n2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
-    better = valid & (n2 < best)
-    if better.any():
-        v_best[better] = v[better]
-        mask_best[better, 0] = l0[better] > 1e-14
-        mask_best[better, 1] = x1[better] > 1e-14
-        mask_best[better, 2] = x2[better] > 1e-14
-    return v_best, mask_best
+        if not better.any():
+            return
+        best = np.where(better, n2, best)
+        v_best = np.where(better, v, v_best)
+        cand = np.zeros((k, m))
+        for s_, x in weights:
+            cand[s_] = x
+        lam = np.where(better, cand, lam)
 
-
-def _closest_on_simplex_3d(W, active):
-    """:func:`_closest_on_simplex` for 3D simplices (4 slots) with the Gram matrix shared.
-
-    The generic code rebuilds the edge vectors and their Gram matrix for each of the 8 faces;
-    every face's system is a sub-block of the one full Gram matrix, so it is formed once. Same
-    faces, formulas, thresholds and tie order as :func:`_solve_face`.
-    """
-    w0 = W[:, 0]
-    E = W[:, 1:] - w0[:, None]  # (m, 3, 3)
-    G = np.einsum("mid,mjd->mij", E, E)
-    rhs = -np.einsum("mid,md->mi", E, w0)
-    best = np.einsum("md,md->m", w0, w0)
-    v_best = w0.copy()
-    mask_best = np.zeros(active.shape, dtype=bool)
-    mask_best[:, 0] = True
-
-    def take(v, valid, l0, slots, xs):
-        nonlocal best
-        n2 = np.einsum("md,md->m", v, v)
-        better = valid & (n2 < best)
-        if better.any():
-            best = np.where(better, n2, best)
-            v_best[better] = v[better]
-            mask_best[better] = False
-            mask_best[better, 0] = l0[better] > 1e-14
-            for s_, x in zip(slots, xs, strict=True):
-                mask_best[better, s_] = x[better] > 1e-14
-
-    for j in (1, 2, 3):
-        det = G[:, j - 1, j - 1]
-        x = rhs[:, j - 1] / np.where(det > 0, det, 1.0)
+    # A face with an inactive slot in every row cannot win: skipped (same result, and the
+    # small batches at the end of a GJK run are mostly such).
+    for j in range(1, k):
+        if not act[j].any():
+            continue
+        det = G[j - 1, j - 1]
+        x = rhs[j - 1] / np.where(det > 0, det, 1.0)
         l0 = 1.0 - x
-        valid = active[:, j] & (det > 1e-14 * (det + 1e-300)) & (l0 >= -1e-12) & (x >= -1e-12)
-        take(w0 + x[:, None] * E[:, j - 1], valid, l0, (j,), (x,))
-    for i, j in ((1, 2), (1, 3), (2, 3)):
-        a, b, c = G[:, i - 1, i - 1], G[:, i - 1, j - 1], G[:, j - 1, j - 1]
-        r0, r1 = rhs[:, i - 1], rhs[:, j - 1]
+        valid = act[j] & (det > 1e-14 * (det + 1e-300)) & (l0 >= -1e-12) & (x >= -1e-12)
+        take(w0 + x * E[j - 1], valid, ((0, l0), (j, x)))
+    for i, j in combinations(range(1, k), 2):
+        both = act[i] & act[j]
+        if not both.any():
+            continue
+        a, b, c = G[i - 1, i - 1], G[i - 1, j - 1], G[j - 1, j - 1]
+        r0, r1 = rhs[i - 1], rhs[j - 1]
         det = a * c - b * b
         sd = np.where(np.abs(det) > 0, det, 1.0)
         x1 = (c * r0 - b * r1) / sd
@@ -281,144 +254,280 @@ def _closest_on_simplex_3d(W, active):
         l0 = 1.0 - (x1 + x2)
         scale = a + c + 1e-300
         valid = (
-            active[:, i]
-            & active[:, j]
+            both
             & (np.abs(det) > 1e-12 * scale**2)
             & (l0 >= -1e-12)
             & (x1 >= -1e-12)
             & (x2 >= -1e-12)
         )
-        v = w0 + (x1[:, None] * E[:, i - 1] + x2[:, None] * E[:, j - 1])
-        take(v, valid, l0, (i, j), (x1, x2))
-    full = active[:, 1] & active[:, 2] & active[:, 3]
-    if full.any():
-        f = np.flatnonzero(full)
-        Gs, rs, Es = G[f], rhs[f], E[f]
-        det = np.linalg.det(Gs)
-        sd = np.where(np.abs(det) > 0, det, 1.0)
-        adj = np.stack(
-            [
-                np.cross(Gs[:, 1], Gs[:, 2]),
-                np.cross(Gs[:, 2], Gs[:, 0]),
-                np.cross(Gs[:, 0], Gs[:, 1]),
-            ],
-            1,
-        )
-        x = np.einsum("mij,mj->mi", adj, rs) / sd[:, None]
-        scale = np.einsum("mii->m", Gs) + 1e-300
-        l0 = 1.0 - x.sum(axis=1)
-        valid = (np.abs(det) > 1e-10 * scale**3) & (l0 >= -1e-12) & np.all(x >= -1e-12, axis=1)
-        v = w0[f] + np.einsum("mi,mid->md", x, Es)
-        n2 = np.einsum("md,md->m", v, v)
-        better = valid & (n2 < best[f])
-        if better.any():
-            fb = f[better]
-            v_best[fb] = v[better]
-            mask_best[fb, 0] = l0[better] > 1e-14
-            mask_best[fb, 1:] = x[better] > 1e-14
-    return v_best, mask_best
+        take(w0 + (x1 * E[i - 1] + x2 * E[j - 1]), valid, ((0, l0), (i, x1), (j, x2)))
+    if k == 4:
+        full = act[1] & act[2] & act[3]
+        if full.any():
+            f = np.flatnonzero(full)
+            g = G[:, :, f]
+            r = rhs[:, f]
+            # Adjugate of the symmetric 3x3 Gram matrix (rows: cross products of its rows).
+            c00 = g[1, 1] * g[2, 2] - g[1, 2] * g[2, 1]
+            c01 = g[1, 2] * g[2, 0] - g[1, 0] * g[2, 2]
+            c02 = g[1, 0] * g[2, 1] - g[1, 1] * g[2, 0]
+            c11 = g[2, 2] * g[0, 0] - g[2, 0] * g[0, 2]
+            c12 = g[2, 0] * g[0, 1] - g[2, 1] * g[0, 0]
+            c22 = g[0, 0] * g[1, 1] - g[0, 1] * g[1, 0]
+            det = g[0, 0] * c00 + g[0, 1] * c01 + g[0, 2] * c02
+            sd = np.where(np.abs(det) > 0, det, 1.0)
+            x1 = (c00 * r[0] + c01 * r[1] + c02 * r[2]) / sd
+            x2 = (c01 * r[0] + c11 * r[1] + c12 * r[2]) / sd
+            x3 = (c02 * r[0] + c12 * r[1] + c22 * r[2]) / sd
+            scale = g[0, 0] + g[1, 1] + g[2, 2] + 1e-300
+            l0 = 1.0 - (x1 + x2 + x3)
+            valid = (
+                (np.abs(det) > 1e-10 * scale**3)
+                & (l0 >= -1e-12)
+                & (x1 >= -1e-12)
+                & (x2 >= -1e-12)
+                & (x3 >= -1e-12)
+            )
+            Ef = E[:, :, f]
+            v = w0[:, f] + (x1 * Ef[0] + x2 * Ef[1] + x3 * Ef[2])
+            n2 = _dot(v, v)
+            better = valid & (n2 < best[f])
+            if better.any():
+                fb = f[better]
+                v_best = v_best.copy()
+                v_best[:, fb] = v[:, better]
+                lam[:, fb] = np.stack([l0, x1, x2, x3])[:, better]
+    return v_best, lam
 
 
 def _closest_on_simplex(W, active):
-    """Closest point to the origin on each simplex (faces through slot 0); (v, new_active)."""
-    m, k, d = W.shape
-    if d == 2:
-        return _closest_on_simplex_2d(W, active)
-    if d == 3 and k == 4:
-        return _closest_on_simplex_3d(W, active)
-    best = np.full(m, np.inf)
-    v_best = np.zeros((m, d))
-    mask_best = np.zeros((m, k), dtype=bool)
-    for face in _FACES[d]:
-        v, mask, valid = _solve_face(W, face, active)
-        n2 = np.einsum("md,md->m", v, v)
-        better = valid & (n2 < best)
-        best = np.where(better, n2, best)
-        v_best = np.where(better[:, None], v, v_best)
-        mask_best = np.where(better[:, None], mask, mask_best)
-    return v_best, mask_best
+    """Closest point to the origin on each simplex (faces through slot 0); (v, new_active).
+
+    Row layout ``W`` (m, k, d), ``active`` (m, k); the column solver does the work.
+    """
+    v, lam = _simplex_cols(np.ascontiguousarray(W.transpose(1, 2, 0)), active.T)
+    return np.ascontiguousarray(v.T), np.ascontiguousarray((lam > 1e-14).T)
 
 
-def _gjk(sup_a, sup_b, v0, scale, tol=1e-8, max_iter=128):
-    """Batched GJK. ``sup_a(idx, u)`` gives support points of rows ``idx`` of A (B likewise).
+class _Support:
+    """Support mapping of a batch of convex SQs in column layout, constants precomputed.
 
-    The simplex is kept compacted with the newest support point in slot 0.
+    Rows are stacked in one ``(f, m)`` array (rotation entries, semi-axes, centre, the dual
+    exponents) so that dropping converged rows is one indexing operation. Exponents shared
+    by all rows are kept as Python floats: NumPy's scalar power has fast paths (squares,
+    square roots) that an exponent array does not.
+    """
+
+    def __init__(self, data, d, q, point=False):
+        self.data, self.d, self.q, self.point = data, d, q, point
+
+    @classmethod
+    def of(cls, S):
+        n, d = S.center.shape
+        rot = S.rotation.reshape(n, d * d)
+        data = np.concatenate([rot, S.axes, S.center], axis=1).T.copy()
+        q1 = 2.0 / (2.0 - S.eps[:, 0])
+        qs = [q1] if d == 2 else [q1, 2.0 / (2.0 - S.eps[:, 1])]
+        q = []
+        for qk in qs:
+            if n and np.all(qk == qk[0]):
+                v = float(qk[0])
+                q.append((v, v - 1.0, 1.0 / v))
+            else:
+                q.append(None)
+                data = np.concatenate([data, qk[None], qk[None] - 1.0, 1.0 / qk[None]])
+        return cls(data, d, tuple(q))
+
+    @classmethod
+    def points(cls, P):
+        return cls(np.asarray(P, float).T.copy(), P.shape[1], (), point=True)
+
+    def take(self, idx):
+        return _Support(self.data[:, idx], self.d, self.q, self.point)
+
+    def _exponents(self):
+        d = self.d
+        off = d * d + 2 * d
+        out = []
+        for qk in self.q:
+            if qk is None:
+                out.append((self.data[off], self.data[off + 1], self.data[off + 2]))
+                off += 3
+            else:
+                out.append(qk)
+        return out
+
+    def value(self, u):
+        """Support function ``h(u) = max u . x`` over each row's shape, shape (m,), for
+        directions ``u`` (d, m) (the dual norm of the scaled local direction, plus ``u . c``)."""
+        d = self.d
+        D = self.data
+        c = D[d * d + d : d * d + 2 * d]
+        if self.point:
+            return _dot(u, self.data)
+        R = D[: d * d].reshape(d, d, -1)
+        w = R[0] * u[0]
+        for i in range(1, d):
+            w += R[i] * u[i]
+        w *= D[d * d : d * d + d]
+        ex = self._exponents()
+        if d == 2:
+            _, h = _dual_cols(w, *ex[0], norm=True)
+        else:
+            _, r = _dual_cols(w[:2], *ex[1], norm=True)
+            _, h = _dual_cols(np.stack([r, w[2]]), *ex[0], norm=True)
+        return h + _dot(u, c)
+
+    def __call__(self, u):
+        """Support points, shape (d, m), in directions ``u`` (d, m)."""
+        d = self.d
+        if self.point:
+            return self.data
+        D = self.data
+        R = D[: d * d].reshape(d, d, -1)
+        ax = D[d * d : d * d + d]
+        c = D[d * d + d : d * d + 2 * d]
+        # Local direction R^T u scaled by the semi-axes (support_local's w).
+        w = R[0] * u[0]
+        for i in range(1, d):
+            w += R[i] * u[i]
+        w *= ax
+        ex = self._exponents()
+        if d == 2:
+            y = _dual_cols(w, *ex[0])
+        else:
+            yi, r = _dual_cols(w[:2], *ex[1], norm=True)
+            yo = _dual_cols(np.stack([r, w[2]]), *ex[0])
+            y = np.concatenate([yi * yo[:1], yo[1:]])
+        y *= ax
+        out = R[:, 0] * y[0]
+        for j in range(1, d):
+            out += R[:, j] * y[j]
+        out += c
+        return out
+
+
+def _dual_cols(w, q, qm1, qinv, norm=False):
+    """Maximizer over the unit lp ball of ``y . w`` for 2-row columns ``w`` (2, m), as in
+    ``_superquadric._dual_point`` (max-scaled so that large exponents neither over- nor
+    underflow); with ``norm`` also the dual norm (m,)."""
+    a = np.abs(w)
+    mx = np.maximum(a[0], a[1])
+    t = a / np.where(mx > 0, mx, 1.0)
+    tq = t**q
+    s = (tq[0] + tq[1]) ** qinv
+    y = np.copysign((t / np.where(s > 0, s, 1.0)) ** qm1, w)
+    if norm:
+        return y, mx * s
+    return y
+
+
+def _gjk(sup_a, sup_b, v0, scale, tol=1e-8, max_iter=128, groups=None):
+    """Batched GJK on :class:`_Support` mappings; ``v0`` (m, d) the first search direction.
+
+    Converged rows leave the working set (one indexing operation per array). The newest
+    support point sits in slot 0; the previous slot-0 point moves into a free slot (there is
+    one: a simplex with every slot active contains the origin and stops).
+
+    ``groups`` (m,) int, non-decreasing: only each group's smallest distance is wanted. A row
+    whose certified lower bound exceeds the upper bound of another row of its group cannot be
+    that minimum and stops there (its bracket stays wider than ``tol``).
 
     Returns distance (m,), overlap (m,), unit normal A->B (m, d), gap (m,), iterations.
     """
     m, d = v0.shape
     k = d + 1
-    W = np.zeros((m, k, d))
-    active = np.zeros((m, k), dtype=bool)
-    v = v0.copy()
-    bad = np.einsum("md,md->m", v, v) < 1e-300
-    v[bad] = np.eye(d)[0]
+    v = np.array(v0, float).T.copy()
+    bad = _dot(v, v) < 1e-300
+    if bad.any():
+        v[:, bad] = np.eye(d)[:, :1]
     dist = np.zeros(m)
-    lower = np.zeros(m)
+    lower_out = np.zeros(m)
     overlap = np.zeros(m, dtype=bool)
-    todo = np.arange(m)
-    it = 0
-    first = True
-    for it in range(1, max_iter + 1):  # noqa: B007 - reported as the iteration count
-        if todo.size == 0:
-            break
-        vt = v[todo]
-        if not first:
-            nv = np.sqrt(np.einsum("md,md->m", vt, vt))
-            tiny = nv <= 1e-12 * scale[todo]
-            overlap[todo[tiny]] = True
-            dist[todo[tiny]] = 0.0
-            todo, vt, nv = todo[~tiny], vt[~tiny], nv[~tiny]
-            if todo.size == 0:
+    v_out = np.zeros((d, m))
+    rows = np.arange(m)
+    sc = np.asarray(scale, float) * tol
+    tiny_sc = np.asarray(scale, float) * 1e-12
+    # First support point: the simplex is that point.
+    w = sup_a(-v) - sup_b(v)
+    W = np.zeros((k, d, m))
+    W[0] = w
+    act = np.zeros((k, m), dtype=bool)
+    act[0] = True
+    v = w.copy()
+    lower = np.zeros(m)
+    ovl = np.zeros(m, dtype=bool)  # full simplices of the last step: origin inside
+    if groups is not None:
+        groups = np.asarray(groups)
+        g_start = np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
+        g_row = np.repeat(np.arange(len(g_start)), np.diff(np.r_[g_start, m]))
+        upper = np.full(m, np.inf)  # every row's current (or final) upper bound
+        # Above another row's upper bound by more than round-off (GJK's |v| only decreases).
+        slack = tiny_sc.copy()
+    it = 1
+    for it in range(2, max_iter + 1):  # noqa: B007 - reported as the iteration count
+        nv = np.sqrt(_dot(v, v))
+        stop = ovl | (nv <= tiny_sc)
+        w = sup_a(-v) - sup_b(v)
+        lo = _dot(v, w) / np.where(stop, 1.0, nv)
+        lower = np.where(stop, lower, np.maximum(lower, lo))
+        done = stop | (nv - lower <= sc)
+        if groups is not None:
+            upper[rows] = np.where(stop, 0.0, nv)
+            g_min = np.minimum.reduceat(upper, g_start)
+            done |= lower > g_min[g_row[rows]] + slack
+        if done.any():
+            fin = rows[done]
+            overlap[fin] = stop[done]
+            dist[fin] = np.where(stop[done], 0.0, nv[done])
+            lower_out[fin] = lower[done]
+            v_out[:, fin] = v[:, done]
+            keep = ~done
+            if not keep.any():
+                rows = rows[:0]
                 break
-        w = sup_a(todo, -vt) - sup_b(todo, vt)
-        if not first:
-            lo = np.einsum("md,md->m", vt, w) / nv
-            lower[todo] = np.maximum(lower[todo], lo)
-            dist[todo] = nv
-            done = (nv - lower[todo]) <= tol * scale[todo]
-            todo, w = todo[~done], w[~done]
-            if todo.size == 0:
-                break
-        first = False
-        Wt = np.empty((todo.size, k, d))
-        Wt[:, 1:] = W[todo, :-1]
-        Wt[:, 0] = w
-        at = np.empty((todo.size, k), dtype=bool)
-        at[:, 1:] = active[todo, :-1]
-        at[:, 0] = True
-        vn, an = _closest_on_simplex(Wt, at)
-        # Compact: active slots first, newest stays first among them.
-        order = np.argsort(~an, axis=1, kind="stable")
-        W[todo] = np.take_along_axis(Wt, order[:, :, None], axis=1)
-        active[todo] = np.take_along_axis(an, order, axis=1)
-        v[todo] = vn
-        full = an.sum(axis=1) == k
-        overlap[todo[full]] = True
-        dist[todo[full]] = 0.0
-        todo = todo[~full]
-    if todo.size:
+            rows, w, W, act = rows[keep], w[:, keep], W[:, :, keep], act[:, keep]
+            lower = lower[keep]
+            sc, tiny_sc = sc[keep], tiny_sc[keep]
+            if groups is not None:
+                slack = slack[keep]
+            sup_a, sup_b = sup_a.take(keep), sup_b.take(keep)
+        # Insert w at slot 0; the old slot-0 point moves to the first free slot.
+        a0 = act[0]
+        free = ~act[1:]
+        moved = a0.copy()
+        for j in range(1, k):
+            put = moved & free[j - 1]
+            W[j] = np.where(put, W[0], W[j])
+            act[j] |= put
+            moved &= ~put
+        W[0] = w
+        act[0] = True
+        v, lam = _simplex_cols(W, act)
+        act = lam > 1e-14
+        ovl = act.all(axis=0)
+    if rows.size:
         # Did not certify within max_iter: keep the best bracket, flagged by its gap.
-        dist[todo] = np.sqrt(np.einsum("md,md->m", v[todo], v[todo]))
-    nrm = -v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
-    gap = np.where(overlap, 0.0, dist - lower)
-    return dist, overlap, nrm, gap, it
+        nv = np.sqrt(_dot(v, v))
+        dist[rows] = np.where(ovl, 0.0, nv)
+        overlap[rows] = ovl
+        lower_out[rows] = lower
+        v_out[:, rows] = v
+        it = max_iter
+    nrm = -v_out / np.maximum(np.sqrt(_dot(v_out, v_out)), 1e-300)
+    gap = np.where(overlap, 0.0, dist - lower_out)
+    return dist, overlap, np.ascontiguousarray(nrm.T), gap, it
 
 
-def _pair_result(A, B, ia, ib, tol):
+def _pair_result(A, B, ia, ib, tol, v0=None, groups=None):
     Ap, Bp = A.take(ia), B.take(ib)
     scale = np.maximum(Ap.size, Bp.size)
-
-    def sup_a(idx, u):
-        return Ap.take(idx).support(u)
-
-    def sup_b(idx, u):
-        return Bp.take(idx).support(u)
-
-    v0 = Ap.center - Bp.center
-    dist, overlap, nrm, gap, it = _gjk(sup_a, sup_b, v0, scale, tol=tol)
-    pa = Ap.support(nrm)
-    pb = Bp.support(-nrm)
+    sa, sb = _Support.of(Ap), _Support.of(Bp)
+    if v0 is None:
+        v0 = Ap.center - Bp.center
+    dist, overlap, nrm, gap, it = _gjk(sa, sb, v0, scale, tol=tol, groups=groups)
+    pa = sa(nrm.T).T
+    pb = sb(-nrm.T).T
     return DistanceResult(dist, overlap, pa, pb, nrm, gap, it)
 
 
@@ -444,7 +553,7 @@ def distance(a, b, tol=1e-8):
     return float(r.distance[0]), bool(r.overlap[0]), r.points_a[0], r.points_b[0]
 
 
-def distances(shapes_a, shapes_b, tol=1e-8):
+def distances(shapes_a, shapes_b, tol=1e-8, init=None, groups=None):
     """Element-wise distances between ``shapes_a[i]`` and ``shapes_b[i]``.
 
     Parameters
@@ -452,12 +561,28 @@ def distances(shapes_a, shapes_b, tol=1e-8):
     shapes_a, shapes_b : sequence of SQs or :class:`SQArray`, same length and dimension
     tol : float
         Certified accuracy relative to each pair's largest semi-axis.
+    init : array-like, shape (m, d), optional
+        First GJK search directions, e.g. ``-normal`` of a nearby solved pair (a warm start:
+        fewer iterations; the result is certified either way). Default: centre differences.
+    groups : array-like of int, shape (m,), optional
+        Non-decreasing group ids when only each group's smallest distance is wanted (e.g. one
+        body against several obstacles): a pair provably farther than another of its group
+        stops early. Its ``distance - gap`` is still a certified lower bound, but its ``gap``
+        may exceed ``tol``; each group's minimum is as without ``groups``.
     """
     A, B = _as_array(shapes_a, "shapes_a"), _as_array(shapes_b, "shapes_b")
     if len(A) != len(B) or A.dim != B.dim:
         raise ValidationError("shapes_b", f"{len(B)}x{B.dim}D", f"must match {len(A)}x{A.dim}D")
+    if init is not None:
+        init = np.asarray(init, float)
+        if init.shape != (len(A), A.dim):
+            raise ValidationError("init", f"shape {init.shape}", f"expected ({len(A)}, {A.dim})")
+    if groups is not None:
+        groups = np.asarray(groups)
+        if groups.shape != (len(A),) or np.any(np.diff(groups) < 0):
+            raise ValidationError("groups", f"shape {groups.shape}", "expected (m,) non-decreasing")
     idx = np.arange(len(A))
-    return _pair_result(A, B, idx, idx, tol)
+    return _pair_result(A, B, idx, idx, tol, init, groups)
 
 
 def pairwise_distances(shapes, pairs=None, tol=1e-8):
@@ -499,12 +624,7 @@ def point_pair_distances(shapes, points, tol=1e-8):
     if len(S) == 0:
         return np.zeros(0)
 
-    def sup_a(idx, u):
-        return S.take(idx).support(u)
-
-    def sup_b(idx, u):
-        return pts[idx]
-
+    sup_a, sup_b = _Support.of(S), _Support.points(pts)
     dist, _, _, _, _ = _gjk(sup_a, sup_b, S.center - pts, S.size, tol=tol)
     return dist
 

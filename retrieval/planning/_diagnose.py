@@ -35,7 +35,7 @@ class _DiagnoseMixin:
         links = []
         for p, tag in ((sp, "s"), (gp, "g")):
             cand, _ = self._links(
-                D, p, sp if tag == "g" else gp, min(clear_min, inner), edges=False
+                D, p, sp if tag == "g" else gp, min(clear_min, inner), edges=False, direct=False
             )
             for _q, (_kind, n), c, w in cand:
                 blocked = c <= 0

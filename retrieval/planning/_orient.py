@@ -150,8 +150,16 @@ def build_poses(dim, W, seg_rot, start_rot, goal_rot, blend=None):
     return rows[keep], blk[keep]
 
 
-def densify_blocks(rows, dim, step, max_angle):
+def densify_blocks(rows, dim, step, max_angle, segments=None):
     """Densify pose rows (as ``retrieval.validation.densify``) and return the source pair index.
+
+    Every pose pair's samples include both its end poses.
+
+    Parameters
+    ----------
+    segments : array-like of int, optional
+        Only these pose pairs ``(p, p + 1)`` (default all); the samples of a pair do not
+        depend on which others are densified with it.
 
     Returns
     -------
@@ -165,21 +173,32 @@ def densify_blocks(rows, dim, step, max_angle):
         from retrieval.validation import pose_rotations
 
         return P[:, :dim], pose_rotations(P, dim), np.zeros(1, int)
-    L = np.linalg.norm(np.diff(P[:, :dim], axis=0), axis=1)
+    segs = np.arange(len(P) - 1) if segments is None else np.asarray(segments, int)
+    L = np.linalg.norm(P[segs + 1, :dim] - P[segs, :dim], axis=1)
     if dim == 2:
-        ang = np.abs(np.diff(P[:, 2]))
+        ang = np.abs(P[segs + 1, 2] - P[segs, 2])
     else:
-        R = Rotation.from_quat(P[:, 3:])
-        ang = (R[:-1].inv() * R[1:]).magnitude()
+        # Quaternion slerp written out (as retrieval.validation.densify): scipy's Rotation
+        # products cost more than the rest of the densification on thousands of samples.
+        from retrieval.validation import _quat_mul, _relative_quats
+
+        Q, r = _relative_quats(P)
+        r = np.where(r[:, 3:] < 0, -r, r)[segs]
+        sn = np.linalg.norm(r[:, :3], axis=1)
+        ang = 2.0 * np.arctan2(sn, r[:, 3])
+        axis = r[:, :3] / np.where(sn > 0, sn, 1.0)[:, None]
     n = np.maximum(1, np.ceil(np.maximum(L / step, ang / max_angle)).astype(int)) + 1
-    seg = np.repeat(np.arange(len(n)), n)
+    seg = np.repeat(segs, n)
     t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n - 1, n)
     pos = P[seg, :dim] + t[:, None] * (P[seg + 1, :dim] - P[seg, :dim])
     if dim == 2:
         th = P[seg, 2] + t * (P[seg + 1, 2] - P[seg, 2])
         c, s = np.cos(th), np.sin(th)
-        rots = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+        rots = np.empty((len(th), 2, 2))
+        rots[:, 0, 0], rots[:, 0, 1], rots[:, 1, 0], rots[:, 1, 1] = c, -s, s, c
     else:
-        rel = (R[:-1].inv() * R[1:]).as_rotvec()
-        rots = (R[seg] * Rotation.from_rotvec(rel[seg] * t[:, None])).as_matrix()
+        k = np.repeat(np.arange(len(segs)), n)
+        half = 0.5 * t * ang[k]
+        dq = np.column_stack([axis[k] * np.sin(half)[:, None], np.cos(half)])
+        rots = Rotation.from_quat(_quat_mul(Q[seg], dq)).as_matrix()
     return pos, rots, seg

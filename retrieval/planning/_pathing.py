@@ -34,20 +34,24 @@ class _PathMixin:
         """
         check_time(getattr(self, "_deadline", None))
         cache = self._pair_cache
-        keys = [
-            rows[p].tobytes() + rows[p + 1].tobytes() + np.float64(tol).tobytes()
-            for p in range(len(rows) - 1)
-        ]
+        n = len(rows) - 1
+        # One key per pose pair: the bytes of its two rows and the tolerance.
+        if n > 0:
+            tb = np.float64(tol).tobytes()
+            rb = np.ascontiguousarray(rows, dtype=np.float64).tobytes()
+            w = rows.shape[1] * 8
+            keys = [rb[p * w : (p + 2) * w] + tb for p in range(n)]
+        else:
+            keys = []
         todo = [p for p, k in enumerate(keys) if k not in cache]
         if todo:
-            sub = np.concatenate([rows[[p, p + 1]] for p in todo])
-            pos, rots, pair = densify_blocks(sub, self.scenario.dim, self.step, self.ang_step)
-            c = self.body_field.body_clearance(self.robot, pos, rots, above=tol)
-            # Only pairs (2i, 2i + 1) of ``sub`` are real; the joints between them are not.
-            real = pair % 2 == 0
-            for i, p in enumerate(todo):
-                m = real & (pair == 2 * i) & (c <= tol)
-                cache[keys[p]] = pos[m]
+            t = np.array(todo)
+            pos, rots, pair = densify_blocks(rows, self.scenario.dim, self.step, self.ang_step, t)
+            c = self._shared_clearance(pos, rots, pair, t, tol)
+            bad = c <= tol
+            bad_at = np.split(np.flatnonzero(bad), np.searchsorted(pair[bad], t[1:]))
+            for p, b in zip(todo, bad_at, strict=True):
+                cache[keys[p]] = pos[b]
         bad_pos, bad_pair = [], []
         for p, k in enumerate(keys):
             if len(cache[k]):
@@ -56,9 +60,22 @@ class _PathMixin:
         d = self.scenario.dim
         return (np.vstack(bad_pos) if bad_pos else np.zeros((0, d))), np.array(bad_pair, int)
 
+    def _shared_clearance(self, pos, rots, pair, segs, tol):
+        """Body clearance estimates of densified samples, a pose shared by consecutive pairs
+        evaluated once: the last sample of pair ``p`` is pose ``p + 1`` (up to round-off),
+        which is also the first sample of pair ``p + 1``."""
+        starts = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+        src = np.arange(len(pos))
+        linked = np.diff(segs) == 1
+        src[starts[1:][linked] - 1] = starts[1:][linked]
+        own = src == np.arange(len(pos))
+        c = np.empty(len(pos))
+        c[own] = self.body_field.body_clearance(self.robot, pos[own], rots[own], above=tol)
+        return c[src]
+
     def _body_ok(self, rows, tol):
         pos, rots, pair = densify_blocks(rows, self.scenario.dim, self.step, self.ang_step)
-        c = self.body_field.body_clearance(self.robot, pos, rots, above=tol)
+        c = self._shared_clearance(pos, rots, pair, np.arange(max(len(rows) - 1, 1)), tol)
         return c > tol, pair
 
     def _normals(self, H, W, keys):
@@ -219,12 +236,12 @@ class _PathMixin:
             timing["_sc"] = dt
         for _ in range(6):
             W2 = W[keep]
-            nrm = np.array(
-                [
-                    normals[a] if b == a + 1 else self.field.nearest_normal(0.5 * (W[a] + W[b]))[0]
-                    for a, b in zip(keep[:-1], keep[1:], strict=True)
-                ]
-            ).reshape(-1, W.shape[1])
+            a_, b_ = np.array(keep[:-1], int), np.array(keep[1:], int)
+            nrm = normals[a_].reshape(-1, W.shape[1])
+            cut = np.flatnonzero(b_ != a_ + 1)
+            if cut.size:
+                # Shortcut segments lie on no roadmap edge: the nearest boundary's normal.
+                nrm[cut] = self.field.nearest_normal(0.5 * (W[a_[cut]] + W[b_[cut]]))
             rows, fails = self._realize(W2, nrm, start_rot, goal_rot, tol)
             if rows is not None:
                 label = "shortcut" if len(keep) < len(W) else "raw"

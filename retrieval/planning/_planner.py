@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from retrieval.errors import ValidationError
-from retrieval.geometry import distances, point_distances
+from retrieval.geometry import SQArray, distances
 from retrieval.planning._diagnose import _DiagnoseMixin
 from retrieval.planning._diagram import (
     VoronoiDiagram,
@@ -70,8 +70,9 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
     """A built SQ-Voronoi roadmap for one set of obstacles and one robot shape.
 
     Build with :func:`build_roadmap`; :meth:`query` answers start/goal pairs without rebuilding
-    (the graph is never modified by a query: repairs work on a copy). Queries keep scratch
-    state on the instance, so one roadmap serves one thread at a time.
+    (a query attaches its endpoints to the graph and detaches them when it returns; repairs
+    only hide edges for that query). Queries keep scratch state on the instance and modify
+    the graph while they run, so one roadmap serves one thread at a time.
     """
 
     def __init__(self, scenario, options, timing):
@@ -127,6 +128,9 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
         self.G, self.G_free, self.nodes, self.h = build_graph(
             self.cells, self.planes, self.field, r, scn.lower, scn.upper
         )
+        self._free_nodes = np.array(
+            [n for n in range(len(self.nodes)) if self.G_free.degree(n) > 0], int
+        )
         self.step = max(r / 2.0, 1e-4 * self.diag)
         # Internal body checks: the body's tip moves at most about one step per check.
         self.ang_step = min(self.step / self.robot.r_max, np.deg2rad(6.0))
@@ -180,34 +184,60 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
                     f"{tag}_outside_workspace",
                     f"the robot at the {tag} pose leaves the workspace",
                 )
-        # One batched exact query for both poses against the obstacles near them.
+        gp = scn.goal_position
+        inner = self.robot.r_min if max(rob.eps_array) <= 1.0 else 0.0
+        goal_out = scn.goal_orientation is None and bool(
+            np.any(gp - inner < scn.lower) or np.any(gp + inner > scn.upper)
+        )
+        pt_near = []
+        if scn.goal_orientation is None and not goal_out:
+            pt_near = self._near(gp, inner)
+        # One batched exact query: both poses against the obstacles near them, and (free goal
+        # orientation) the goal position against the obstacles near it.
         pa, pb, tags = [], [], []
         for tag, sh in poses:
             near = self._near(sh.position, sh.bounding_radius)
             pa += [sh] * len(near)
             pb += [scn.obstacles[i] for i in near]
             tags += [tag] * len(near)
+        hit = pt_dist = None
+        if pa or pt_near:
+            A = SQArray.from_shapes(pa + [scn.obstacles[i] for i in pt_near])
+            k = len(pt_near)
+            # A point is the SQ with zero semi-axes (its support is itself).
+            pts = SQArray(
+                np.zeros((k, dim)),
+                np.ones((k, 2)),
+                np.tile(np.eye(dim), (k, 1, 1)),
+                np.tile(gp, (k, 1)),
+            )
+            if pb:
+                B0 = SQArray.from_shapes(pb)
+                pts = SQArray(
+                    *(
+                        np.concatenate([getattr(B0, f), getattr(pts, f)])
+                        for f in ("axes", "eps", "rotation", "center")
+                    )
+                )
+            res = distances(A, pts)
+            nb = len(pa)
+            hit = res.overlap[:nb] | (res.distance[:nb] <= 0)
+            pt_dist = res.distance[nb:]
         if pa:
-            res = distances(pa, pb)
-            hit = res.overlap | (res.distance <= 0)
             for tag in ("start", "goal"):
                 if any(h and t == tag for h, t in zip(hit, tags, strict=True)):
                     return (
                         f"{tag}_in_collision",
                         f"the robot at the {tag} pose overlaps an obstacle",
                     )
-        gp = scn.goal_position
         if scn.goal_orientation is None:
-            inner = self.robot.r_min if max(rob.eps_array) <= 1.0 else 0.0
-            if np.any(gp - inner < scn.lower) or np.any(gp + inner > scn.upper):
+            if goal_out:
                 return "goal_outside_workspace", "no robot orientation fits inside the workspace"
-            near = self._near(gp, inner)
-            if near and point_distances([scn.obstacles[i] for i in near], gp[None]).min() <= inner:
+            if pt_near and pt_dist.min() <= inner:
                 return "goal_in_collision", "the goal position is too close to an obstacle"
-        del dim
         return None
 
-    def _links(self, G, p, other, clear_min, edges=True):
+    def _links(self, G, p, other, clear_min, edges=True, direct=True):
         """Collision-checked links from ``p`` to the roadmap, nearest first, and to ``other``.
 
         Candidates are the nearest roadmap nodes and (``edges``) the projections of ``p`` onto
@@ -219,10 +249,14 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
         links : list of (target, attach, clearance, bottleneck)
             ``attach`` is ``("node", n)`` or ``("edge", a, b)``.
         direct : float or None
-            Clearance of the straight link to ``other`` when it is free.
+            Clearance of the straight link to ``other`` when it is free (None when not
+            asked for with ``direct``).
         """
-        deg = np.array([G.degree(n) > 0 for n in range(len(self.nodes))], bool)
-        cand = np.nonzero(deg)[0]
+        if G is self.G_free:
+            cand = self._free_nodes
+        else:
+            deg = np.array([G.degree(n) > 0 for n in range(len(self.nodes))], bool)
+            cand = np.nonzero(deg)[0]
         out = []
         if cand.size:
             d = np.linalg.norm(self.nodes[cand] - p, axis=1)
@@ -248,16 +282,27 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
             T = np.array(targets)
             dist = np.linalg.norm(T - p, axis=1)
             rank = np.argsort(dist, kind="stable")
-            c, where, _ = segment_clearance(self.field, np.repeat(p[None], len(T), 0), T, self.step)
-            for i in rank:
-                if c[i] > clear_min and len(out) < _KEEP_CONNECT:
-                    out.append((T[i], attach[i], float(c[i]), where[i]))
+            # Links are taken nearest first: check them in chunks in that order and stop once
+            # enough are accepted (each link's clearance does not depend on the others, so
+            # the accepted links are those of checking all at once; the far ones are the
+            # long, expensive ones).
+            lo = 0
+            while lo < len(rank) and len(out) < _KEEP_CONNECT:
+                chunk = rank[lo : lo + max(2 * _KEEP_CONNECT, lo)]
+                lo += len(chunk)
+                c, where, _ = segment_clearance(
+                    self.field, np.repeat(p[None], len(chunk), 0), T[chunk], self.step
+                )
+                for i, ci, wi in zip(chunk, c, where, strict=True):
+                    if ci > clear_min and len(out) < _KEEP_CONNECT:
+                        out.append((T[i], attach[i], float(ci), wi))
+        if not direct:
+            return out, None
         c, _, _ = segment_clearance(self.field, p[None], other[None], self.step)
-        direct = float(c[0]) if c[0] > clear_min else None
-        return out, direct
+        return out, (float(c[0]) if c[0] > clear_min else None)
 
     def _attach(self, H, tag, p, links, pos):
-        """Add the links of endpoint ``tag`` at ``p`` to the (copied) graph ``H``."""
+        """Add the links of endpoint ``tag`` at ``p`` to the graph ``H`` (new nodes in ``pos``)."""
         for k, (q, att, c, _w) in enumerate(links):
             if att[0] == "node":
                 target = att[1]
@@ -328,15 +373,38 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
         tic = time.perf_counter()
         c_end, _ = self.field.point_clearance(np.stack([sp, gp]))
         clear_min = min(0.0, float(c_end.min())) - 1e-12 * self.diag
-        H = self.G_free.copy()
+        # The endpoints are attached to the roadmap's own graph for this query and detached
+        # afterwards (copying a large graph cost more than the whole search); repairs hide
+        # edges instead of removing them. Detaching restores every adjacency order, so later
+        # queries see the graph as built.
+        H = self.G_free
         s_links, direct = self._links(H, sp, gp, clear_min)
-        g_links, _ = self._links(H, gp, sp, clear_min)
+        g_links, _ = self._links(H, gp, sp, clear_min, direct=False)
         pos = {"s": sp, "g": gp}
-        self._attach(H, "s", sp, s_links, pos)
-        self._attach(H, "g", gp, g_links, pos)
-        if direct is not None:
-            H.add_edge("s", "g", weight=float(np.linalg.norm(gp - sp)), clearance=direct, planes=())
-        timing["connect"] = time.perf_counter() - tic
+        try:
+            self._attach(H, "s", sp, s_links, pos)
+            self._attach(H, "g", gp, g_links, pos)
+            if direct is not None:
+                H.add_edge(
+                    "s", "g", weight=float(np.linalg.norm(gp - sp)), clearance=direct, planes=()
+                )
+            timing["connect"] = time.perf_counter() - tic
+            return self._search(
+                scn, timing, t0, deadline, H, pos, start_rot, goal_rot, sp, gp, clear_min
+            )
+        finally:
+            H.remove_nodes_from(list(pos))
+
+    def _search(self, scn, timing, t0, deadline, H, pos, start_rot, goal_rot, sp, gp, clear_min):
+        """Search, realize, smooth and validate on ``H`` (the graph with the endpoints)."""
+        hidden = set()
+
+        def hide(a, b):
+            if H.has_edge(a, b):
+                hidden.update({(a, b), (b, a)})
+
+        def weight(a, b, data):
+            return None if (a, b) in hidden else data.get("weight", 1)
 
         def xy(n):
             return pos[n] if n in pos else self.nodes[n]
@@ -350,6 +418,7 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
         last_raw = None
         last_check = None
         margin_tries = 0
+        floor = None
         for _attempt in range(_MAX_REPAIRS):
             check_time(deadline)
             tic = time.perf_counter()
@@ -357,7 +426,7 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
                 path = None
             else:
                 try:
-                    path = nx.astar_path(H, "s", "g", heuristic=heur, weight="weight")
+                    path = nx.astar_path(H, "s", "g", heuristic=heur, weight=weight)
                 except nx.NetworkXNoPath:
                     path = None
             timing["search"] += time.perf_counter() - tic
@@ -379,9 +448,7 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
                 label = "raw-turns-failed"
             if rows is None:
                 for s in fails:
-                    a, b = keys[s]
-                    if H.has_edge(a, b):
-                        H.remove_edge(a, b)
+                    hide(*keys[s])
                 continue
             last_raw = rows
             raw_W = W
@@ -391,7 +458,8 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
             else:
                 candidates = self._refine(rows, label, tol, timing, deadline)
             tic = time.perf_counter()
-            floor = self._margin_floor(scn)
+            if floor is None:
+                floor = self._margin_floor(scn)  # the same for every attempt
             fallback = None
             for label, cand in candidates:
                 chk = check_path(
@@ -425,9 +493,7 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
             seg = self._exact_failure_segment(rows, raw_W, chk)
             tol += 0.05 * self.robot.r_min
             if seg is not None:
-                a, b = keys[seg]
-                if H.has_edge(a, b):
-                    H.remove_edge(a, b)
+                hide(*keys[seg])
         if last_raw is not None:
             return self._fail(
                 scn,

@@ -8,11 +8,15 @@ what the roadmap path already had there.
 DMP (``Smooth Interpolation Using DMP``): the pose sequence ``[p, theta]`` (3D: ``[p, log R]``,
 rotation vectors unwrapped to be continuous) is resampled uniformly in a time proportional to
 travelled length (rotation weighted by the longest semi-axis), a discrete DMP learns its forcing
-term by locally weighted regression (``movement_primitives.dmp.DMP.imitate``), and the open-loop
-rollout is the smoothed path, pinned to the exact start and goal.
+term by locally weighted regression, and the open-loop rollout is the smoothed path, pinned to
+the exact start and goal. The DMP is movement_primitives' (the same constants, target forces,
+regression and RK4 rollout) written out here: the library integrates step by step in Python
+(4-5 ms per path), while the rollout of these linear dynamics is one matrix product.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -48,7 +52,8 @@ def shortcut(field, W, seg_clear, floor, step):
         c_chosen = float(seg_clear[i])
         if js.size:
             c, _, _ = segment_clearance(field, np.repeat(W[i][None], len(js), 0), W[js], step)
-            need = np.array([min(floor, seg_clear[i:j].min()) for j in js])
+            # min(floor, clearance of segments i .. j - 1) for every j (a running minimum).
+            need = np.minimum(floor, np.minimum.accumulate(seg_clear[i:k])[js - i - 1])
             ok = (c >= need) & (c > 0)
             if ok.any():
                 m = int(np.argmax(ok))
@@ -102,38 +107,127 @@ def load_dmp():
     return DMP
 
 
-def _imitate(dmp, T, Y, reg):
-    """``dmp.imitate(T, Y, regularization_coefficient=reg)`` with a Cholesky solve.
+# The discrete DMP of movement_primitives (Ijspeert et al. 2013, the paper's formulation) with
+# its default constants: transformation system tau^2 ydd = alpha_y (beta_y (g - y) - tau yd) + f,
+# canonical phase z = exp(-alpha_z t / tau) reaching 0.01 at the end, forcing term
+# f(z) = z * sum_i w_i psi_i(z) / sum_i psi_i(z) with Gaussian bases whose neighbours overlap at
+# 0.8, learned by ridge regression (LWR) and rolled out open loop with its RK4 scheme.
+_ALPHA_Y = 25.0
+_BETA_Y = 6.25
+_ALPHA_Z = float(-np.log(0.01))
+_OVERLAP = 0.8
 
-    movement_primitives solves its ridge regression with ``pinv`` (an SVD); for 40-80 weights a
-    multithreaded BLAS SVD takes 30-50 ms on a busy 2-core machine, against 0.2 ms for the
-    Cholesky solve of the same positive definite normal equations. Same forces, design matrix
-    and regularization as the library's ``dmp_imitate``; falls back to ``dmp.imitate`` if the
-    library's internals differ or the system is not numerically positive definite.
+
+def _bases(n_weights, alpha_z=_ALPHA_Z, overlap=_OVERLAP):
+    """Centres and widths of the forcing-term bases over the phase (``ForcingTerm``'s rule:
+    centres at equal times, widths so that each basis is ``overlap`` at the next centre)."""
+    t = np.arange(n_weights) * (1.0 / (n_weights - 1))
+    centers = np.exp(-alpha_z * t)
+    widths = np.empty(n_weights)
+    widths[:-1] = float(-np.log(overlap)) / np.diff(centers) ** 2
+    widths[-1] = widths[-2]
+    return centers, widths
+
+
+def _activations(z, centers, widths):
+    act = np.exp(-widths[:, None] * (z[None, :] - centers[:, None]) ** 2)
+    return act / act.sum(axis=0)
+
+
+def _dmp_fit(T, Y, n_weights, reg, alpha_y=_ALPHA_Y, beta_y=_BETA_Y, alpha_z=_ALPHA_Z):
+    """Forcing-term weights (n_dims, n_weights) imitating ``Y`` at times ``T`` (LWR).
+
+    The target forces and the regression are movement_primitives' ``dmp_imitate`` (velocities
+    and accelerations by central differences, zero at the end), with the ridge normal
+    equations solved by Cholesky instead of ``pinv``: the library's SVD of 40-80 weights took
+    30-50 ms on a busy 2-core machine, the Cholesky solve 0.2 ms.
     """
-    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+    from scipy.linalg import cho_factor, cho_solve
 
-    try:
-        from movement_primitives.dmp._dmp import determine_forces
-        from movement_primitives.dmp._forcing_term import ForcingTerm
+    tau = T[-1] - T[0]
+    DT = np.gradient(T)[:, None]
+    Yd = np.gradient(Y, axis=0) / DT
+    Yd[-1] = 0.0
+    Ydd = np.gradient(Yd, axis=0) / DT
+    Ydd[-1] = 0.0
+    F = tau**2 * Ydd - alpha_y * (beta_y * (Y[-1] - Y) - Yd * tau)
+    centers, widths = _bases(n_weights, alpha_z)
+    Z = np.exp(-alpha_z * (T - T[0]) / tau)
+    X = Z[None, :] * _activations(Z, centers, widths)
+    A = X @ X.T + reg * np.eye(n_weights)
+    return cho_solve(cho_factor(A), X @ F).T
 
-        ft = dmp.forcing_term
-        forcing = ForcingTerm(
-            Y.shape[1], dmp.n_weights_per_dim, T[-1], T[0], ft.overlap, ft.alpha_z
-        )
-        F, start_y, _, _, goal_y, _, _ = determine_forces(
-            T, Y, dmp.alpha_y, dmp.beta_y, ft.alpha_z, False, dmp.smooth_scaling
-        )
-        X = forcing.design_matrix(T)
-        A = X @ X.T + reg * np.eye(X.shape[0])
-        W = cho_solve(cho_factor(A), X @ F).T
-        if not np.all(np.isfinite(W)):
-            raise LinAlgError("non-finite weights")
-    except (ImportError, AttributeError, TypeError, LinAlgError):
-        dmp.imitate(T, Y, regularization_coefficient=reg)
-        return
+
+def _rk4_step(e, v, f0, f1, f2, dt, a, c):
+    """One RK4 step of ``ydd = -a (y - g) - c yd + f`` in the error ``e = y - g``, exactly
+    movement_primitives' ``dmp_step_rk4`` (forcing at the step's end time, its midpoint
+    beyond and one step beyond: the library's own time convention)."""
+    h = 0.5 * dt
+
+    def acc(e_, v_, f):
+        return -a * e_ - c * v_ + f
+
+    k0 = acc(e, v, f0)
+    c1 = v + h * k0
+    k1 = acc(e + h * v, c1, f1)
+    c2 = v + h * k1
+    k2 = acc(e + h * c1, c2, f1)
+    c3 = v + dt * k2
+    k3 = acc(e + dt * c2, c3, f2)
+    return e + dt * (v + dt / 6.0 * (k0 + k1 + k2)), v + dt / 6.0 * (k0 + 2 * k1 + 2 * k2 + k3)
+
+
+@lru_cache(maxsize=8)
+def _rollout_operator(n_steps, alpha_y=_ALPHA_Y, beta_y=_BETA_Y):
+    """The open-loop rollout as one linear map (the dynamics are linear with constant
+    coefficients): positions ``y_n - g = c0[n] (y_0 - g) + K[n] @ f`` with ``f`` the forcing
+    values at the three RK4 times of every step, stacked ``(3 * steps, n_dims)``.
+
+    Returns the step times ``T`` (the library's ``arange``), ``c0`` and ``K``.
+    """
+    dt = 1.0 / (n_steps - 1)
+    T = np.arange(0.0, 1.0 + dt, dt)
+    a, c = alpha_y * beta_y, alpha_y
+    # Step map x -> M x + B (f0, f1, f2) of the state x = (e, v), from unit inputs.
+    M = np.column_stack(
+        [_rk4_step(1.0, 0.0, 0, 0, 0, dt, a, c), _rk4_step(0.0, 1.0, 0, 0, 0, dt, a, c)]
+    )
+    B = np.column_stack([_rk4_step(0.0, 0.0, *np.eye(3)[j], dt, a, c) for j in range(3)])
+    N = len(T) - 1
+    P = np.empty((N + 1, 2, 2))
+    P[0] = np.eye(2)
+    for i in range(1, N + 1):
+        P[i] = M @ P[i - 1]
+    G = P[:, 0, :] @ B  # (N + 1, 3): first row of M^m B
+    n = np.arange(N + 1)[:, None]
+    k = np.arange(1, N + 1)[None, :]
+    lag = np.where(k <= n, n - k, -1)
+    K = np.where((lag >= 0)[:, :, None], G[np.maximum(lag, 0)], 0.0).reshape(N + 1, 3 * N)
+    c0 = P[:, 0, 0].copy()
+    for arr in (T, c0, K):
+        arr.flags.writeable = False
+    return T, c0, K
+
+
+def _dmp_rollout(W, start, goal, n_steps, alpha_z=_ALPHA_Z):
+    """Open-loop DMP positions (n_steps, n_dims) from ``start`` to ``goal`` (zero velocities)."""
+    T, c0, K = _rollout_operator(n_steps)
+    dt = np.diff(T)
+    t = np.stack([T[1:], T[1:] + 0.5 * dt, T[1:] + dt], axis=1).ravel()  # (3 * steps,)
+    z = np.exp(-alpha_z * t)
+    centers, widths = _bases(W.shape[1], alpha_z)
+    f = (z[None, :] * (W @ _activations(z, centers, widths))).T  # (3 * steps, n_dims)
+    Y = goal + c0[:, None] * (start - goal) + K @ f
+    return Y[:n_steps]
+
+
+def _imitate(dmp, T, Y, reg):
+    """``dmp.imitate(T, Y, regularization_coefficient=reg)`` for a movement_primitives DMP,
+    with the weights of :func:`_dmp_fit` (the same forces and regression, a Cholesky solve)."""
+    ft = dmp.forcing_term
+    W = _dmp_fit(T, Y, dmp.n_weights_per_dim, reg, dmp.alpha_y, dmp.beta_y, ft.alpha_z)
     ft.weights_[:, :] = W
-    dmp.configure(start_y=start_y, goal_y=goal_y)
+    dmp.configure(start_y=Y[0], goal_y=Y[-1])
 
 
 def dmp_smooth(rows, dim, r_rot, n_weights, n_steps=60):
@@ -142,11 +236,8 @@ def dmp_smooth(rows, dim, r_rot, n_weights, n_steps=60):
     t = path_time(Y, dim, r_rot)
     tu = np.linspace(0.0, 1.0, n_steps)
     Yu = np.column_stack([np.interp(tu, t, Y[:, c]) for c in range(Y.shape[1])])
-    DMP = load_dmp()
-    dmp = DMP(Y.shape[1], execution_time=1.0, dt=1.0 / (n_steps - 1), n_weights_per_dim=n_weights)
-    _imitate(dmp, tu, Yu, 1e-8)
-    _, Ys = dmp.open_loop()
-    Ys = Ys[:n_steps]
+    W = _dmp_fit(tu, Yu, n_weights, 1e-8)
+    Ys = _dmp_rollout(W, Yu[0], Yu[-1], n_steps)
     Ys[0] = Y[0]
     Ys[-1] = Y[-1]
     out = from_coords(Ys, dim)
