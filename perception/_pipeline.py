@@ -474,7 +474,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     hm = build_heightmap(uv, heights[keep], params.resolution)
     # Point spacing on the top faces (range / f, over the cosine of incidence), in cells.
     rays = obj_pts - origin
-    rng_ = np.linalg.norm(rays, axis=1)
+    rng_ = np.sqrt(np.einsum("ij,ij->i", rays, rays))
     cos_inc = np.abs(rays @ plane.normal) / np.maximum(rng_, 1e-12)
     f = 0.5 * (K[0, 0] + K[1, 1])
     spacing = float(np.median(rng_ / (f * np.maximum(cos_inc, 0.2)))) / params.resolution

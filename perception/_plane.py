@@ -58,7 +58,8 @@ def _refine(points, normal, offset, threshold):
 
 def _tls(q, normal):
     """Plane through ``q`` (smallest eigenvector of the 3x3 scatter), oriented like ``normal``."""
-    c = q.mean(axis=0)
+    # Column means (pairwise sums): ``q.mean(axis=0)`` of an (n, 3) array cost 1 ms at 60k.
+    c = np.array([q[:, 0].mean(), q[:, 1].mean(), q[:, 2].mean()])
     # Scatter as q^T q - n c c^T: no centred copy of q (metre coordinates, float64: the
     # cancellation costs ~1e-16 m^2 per point against a noise variance of >= 1e-9 m^2).
     _, vecs = np.linalg.eigh(q.T @ q - len(q) * np.outer(c, c))

@@ -73,7 +73,7 @@ def neighbour_means(p, flat, n_cells, offsets, m):
         ``inf`` for points with fewer than two selected neighbours.
     """
     n = p.shape[0]
-    where = np.full(n_cells, -1, np.int64)
+    where = np.full(n_cells, -1, np.int32)
     for i in range(n):
         where[flat[i]] = i
     near = np.empty(n)
