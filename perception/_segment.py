@@ -74,7 +74,7 @@ def _split_markers(dt, ratio, min_peak):
 
     The tree is grown by a compiled union-find (:mod:`perception._tree_jit`);
     :func:`_split_markers_levels` is the same analysis with one OpenCV labelling per level,
-    kept as its reference (and 5-10x slower).
+    kept as its reference (about 3x slower on recorded shelf frames).
 
     Returns
     -------
