@@ -35,6 +35,7 @@ from perception._types import (
     FittedObject,
     PerceptionParams,
     PerceptionResult,
+    minus_rows,
 )
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
@@ -469,11 +470,13 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
         )
 
     t = time.perf_counter()
-    obj_pts = points[keep]
+    # Gathers by index: boolean indexing of the (n, 3) points cost 4x more.
+    keep_idx = np.flatnonzero(keep)
+    obj_pts = points.take(keep_idx, axis=0)
     uv = plane.to_plane(obj_pts)
-    hm = build_heightmap(uv, heights[keep], params.resolution)
+    hm = build_heightmap(uv, heights.take(keep_idx), params.resolution)
     # Point spacing on the top faces (range / f, over the cosine of incidence), in cells.
-    rays = obj_pts - origin
+    rays = minus_rows(obj_pts, origin)
     rng_ = np.sqrt(np.einsum("ij,ij->i", rays, rays))
     cos_inc = np.abs(rays @ plane.normal) / np.maximum(rng_, 1e-12)
     f = 0.5 * (K[0, 0] + K[1, 1])
@@ -495,7 +498,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     obj_label = np.zeros(len(uv), np.int32)
     obj_label[inside] = lookup[rows[inside], cols[inside]]
     pixel_label = np.zeros(shape[0] * shape[1], np.int32)
-    obj_pixel = pixel[keep]
+    obj_pixel = pixel.take(keep_idx)
     pixel_label[obj_pixel] = obj_label
     pixel_label = pixel_label.reshape(shape)
     heights_img = np.full(shape[0] * shape[1], np.nan)

@@ -45,11 +45,11 @@ def _refine(points, normal, offset, threshold):
         if inl.sum() < 3 or (prev is not None and np.array_equal(inl, prev)):
             break
         prev = inl
-        normal, offset = _tls(sub[inl], normal)
+        normal, offset = _tls(sub.take(np.flatnonzero(inl), axis=0), normal)
     r = points @ normal + offset
     inl = np.abs(r) < threshold
     if inl.sum() >= 3:
-        normal, offset = _tls(points[inl], normal)
+        normal, offset = _tls(points.take(np.flatnonzero(inl), axis=0), normal)
         r = points @ normal + offset
         inl = np.abs(r) < threshold
     r_sub = r[::step]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from perception._types import minus_rows
 from retrieval.errors import ValidationError
 
 __all__ = [
@@ -223,7 +224,7 @@ def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=
     # Flat, padded grids of the selected points (relative to the camera, float32: micrometre
     # precision at shelf range), read back for all 8 neighbours with one gather per axis.
     flat = (rows - r0 + 1) * gw + (cols - c0 + 1)
-    p = (points[idx] - origin).astype(np.float32)
+    p = minus_rows(points.take(idx, axis=0), origin).astype(np.float32)
     m = max(1, min(int(n_neighbors), 8))
     # Isolated pixels (no or one selected neighbour) get inf. Compiled: one pass over the
     # points; :func:`_neighbour_means_numpy` is the same in array operations.

@@ -149,6 +149,18 @@ class PerceptionParams:
             raise ValidationError("params.split_ratio", self.split_ratio, "expected in (0, 1)")
 
 
+def minus_rows(points, v):
+    """``points - v`` for points as rows, shape (n, k) minus (k,), column by column: the same
+    values, at half the time of the broadcast (whose inner loop runs over the k columns)."""
+    points = np.asarray(points, float)
+    if points.ndim != 2:
+        return points - v
+    out = np.empty_like(points)
+    for k in range(points.shape[1]):
+        np.subtract(points[:, k], v[k], out=out[:, k])
+    return out
+
+
 @dataclass(frozen=True)
 class PlaneModel:
     """The shelf plane ``normal . x + offset = 0`` (world frame), normal towards the camera.
@@ -172,7 +184,7 @@ class PlaneModel:
 
     def to_plane(self, points):
         """World points, shape (n, 3), to plane coordinates ``(u, v)``, shape (n, 2)."""
-        d = np.asarray(points, float) - self.origin
+        d = minus_rows(np.asarray(points, float), self.origin)
         return np.stack([d @ self.e1, d @ self.e2], axis=-1)
 
     def to_world(self, uv, h=0.0):
