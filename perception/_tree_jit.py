@@ -28,6 +28,44 @@ def _find(parent, x):
     return x
 
 
+@numba.njit(cache=True, inline="always")
+def _neighbours(c, h, w, pos, out):
+    """Reaching cells (indices into the cell list) among the 8 neighbours of flat cell ``c``,
+    in raster order, into ``out``; returns how many."""
+    r0, c0 = c // w, c % w
+    k = 0
+    for dr in range(-1, 2):
+        rr = r0 + dr
+        if rr < 0 or rr >= h:
+            continue
+        for dc in range(-1, 2):
+            cc = c0 + dc
+            if (dr == 0 and dc == 0) or cc < 0 or cc >= w:
+                continue
+            nb = pos[rr * w + cc]
+            if nb >= 0:
+                out[k] = nb
+                k += 1
+    return k
+
+
+@numba.njit(cache=True)
+def _freeze(seed, level, mark, cells, pos, lev, markers, stack, nbuf, h, w):
+    """Give ``mark`` to the component of ``seed`` among the cells of levels below ``level``
+    (the component as it was at the previous level), by a flood from ``seed``."""
+    markers[seed] = mark
+    stack[0] = seed
+    top = 1
+    while top > 0:
+        top -= 1
+        for q in range(_neighbours(cells[stack[top]], h, w, pos, nbuf)):
+            nb = nbuf[q]
+            if lev[nb] < level and markers[nb] == 0:
+                markers[nb] = mark
+                stack[top] = nb
+                top += 1
+
+
 @numba.njit(cache=True)
 def _tree_kernel(dt, levels, ratio):
     h, w = dt.shape
@@ -69,6 +107,7 @@ def _tree_kernel(dt, levels, ratio):
     slot = np.zeros(m, np.int32)
     markers = np.zeros(m, np.int32)
     stack = np.empty(m, np.int32)
+    nbuf = np.empty(8, np.int32)
     prev_roots = np.empty(0, np.int32)
     prev_peak = np.empty(0)
     prev_split = np.empty(0, np.bool_)
@@ -83,31 +122,23 @@ def _tree_kernel(dt, levels, ratio):
             parent[j] = j
             peak[j] = np.float64(flat[cells[j]])
             c = cells[j]
-            r0, c0 = c // w, c % w
             # OpenCV's labelling scans 2x2 blocks in raster order and numbers components
             # by their first block (two cells of a block are always 8-connected).
-            first[j] = (r0 // 2) * bw + c0 // 2
+            first[j] = ((c // w) // 2) * bw + (c % w) // 2
             rj = j
-            for dr in range(-1, 2):
-                rr = r0 + dr
-                if rr < 0 or rr >= h:
+            for q in range(_neighbours(c, h, w, pos, nbuf)):
+                nb = nbuf[q]
+                if parent[nb] < 0:
                     continue
-                for dc in range(-1, 2):
-                    cc = c0 + dc
-                    if (dr == 0 and dc == 0) or cc < 0 or cc >= w:
-                        continue
-                    nb = pos[rr * w + cc]
-                    if nb < 0 or parent[nb] < 0:
-                        continue
-                    rb = _find(parent, nb)
-                    if rb != rj:
-                        if first[rb] < first[rj]:
-                            parent[rj] = rb
-                            peak[rb] = max(peak[rb], peak[rj])
-                            rj = rb
-                        else:
-                            parent[rb] = rj
-                            peak[rj] = max(peak[rj], peak[rb])
+                rb = _find(parent, nb)
+                if rb != rj:
+                    if first[rb] < first[rj]:
+                        parent[rj] = rb
+                        peak[rb] = max(peak[rb], peak[rj])
+                        rj = rb
+                    else:
+                        parent[rb] = rj
+                        peak[rj] = max(peak[rj], peak[rb])
         # Current components: those holding a previous one, then those born in the ring.
         n_prev = prev_roots.shape[0]
         kid_cur = np.empty(n_prev, np.int32)
@@ -171,27 +202,9 @@ def _tree_kernel(dt, levels, ratio):
                         # Freeze the child as it was at the previous level: its cells,
                         # reached by a flood over the cells of the previous levels.
                         n_mark += 1
-                        seed = prev_roots[k]
-                        markers[seed] = n_mark
-                        stack[0] = seed
-                        top = 1
-                        while top > 0:
-                            top -= 1
-                            c = cells[stack[top]]
-                            r0, c0 = c // w, c % w
-                            for dr in range(-1, 2):
-                                rr = r0 + dr
-                                if rr < 0 or rr >= h:
-                                    continue
-                                for dc in range(-1, 2):
-                                    cc = c0 + dc
-                                    if cc < 0 or cc >= w:
-                                        continue
-                                    nb = pos[rr * w + cc]
-                                    if nb >= 0 and lev[nb] < i and markers[nb] == 0:
-                                        markers[nb] = n_mark
-                                        stack[top] = nb
-                                        top += 1
+                        _freeze(
+                            prev_roots[k], i, n_mark, cells, pos, lev, markers, stack, nbuf, h, w
+                        )
                 split = True
             cur_peak[q] = best
             cur_split[q] = split
