@@ -504,6 +504,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     heights_img = np.full(shape[0] * shape[1], np.nan)
     heights_img[pixel] = heights
     heights_img = heights_img.reshape(shape)
+    boxes = _label_boxes(obj_pixel, obj_label, int(labels.max()), shape[1])
     fits = fit_objects(
         labels,
         hm,
@@ -516,26 +517,24 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
         pixel_label,
         heights_img,
         plane.noise_sigma,
-        _label_boxes(obj_pixel, obj_label, int(labels.max()), shape[1]),
+        boxes,
     )
     new_id = np.zeros(int(labels.max()) + 1, np.int32)
     for i, (k, *_rest) in enumerate(fits):
         new_id[k] = i + 1
-    final_label = new_id[obj_label]
-    label_image[obj_pixel] = final_label
+    label_image[obj_pixel] = new_id[obj_label]
     label_image = label_image.reshape(shape)
     objects = tuple(
         FittedObject(
             sq=sq,
             height=h,
             quality=q,
-            mask=_object_mask(label_image, box, i + 1),
+            # Segment k is renumbered i + 1: same pixels, same box.
+            mask=_object_mask(label_image, boxes[k - 1], i + 1),
             contour=cw,
             reliable=rel,
         )
-        for i, ((_k, sq, h, q, cw, rel), box) in enumerate(
-            zip(fits, _label_boxes(obj_pixel, final_label, len(fits), shape[1]), strict=True)
-        )
+        for i, (k, sq, h, q, cw, rel) in enumerate(fits)
     )
     timings["fit"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start
