@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from perception._edges import top_edge_points
-from perception._pipeline import _boundaries, _boundary, _label_boxes, _object_mask
+from perception._pipeline import _label_boxes, _object_mask
+from perception._quality import _boundaries, _boundary
 from perception._types import PlaneModel
 from retrieval.geometry import Superellipse
 

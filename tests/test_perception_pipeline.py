@@ -234,7 +234,7 @@ def test_sorting_network_sorts_every_binary_input():
 def test_quality_boundary_samples_match_sample_boundary_regression(eps):
     """sin(pi) = 1e-16 raised to a box's eps is 0.16, not 0: the fast boundary sampler
     started 6 mm off the axis and flipped a coverage flag."""
-    from perception._pipeline import _boundary
+    from perception._quality import _boundary
 
     sq = Superellipse(0.048, 0.037, eps, (0.15, -0.21), -0.085)
     np.testing.assert_allclose(_boundary(sq, 64), sq.sample_boundary(64), atol=2e-5)
@@ -242,7 +242,7 @@ def test_quality_boundary_samples_match_sample_boundary_regression(eps):
 
 @pytest.mark.parametrize("eps", [0.1, 0.8, 1.9])
 def test_region_iou_equals_gauge_raster(eps):
-    from perception._pipeline import _region_iou
+    from perception._quality import _region_iou
     from perception._types import HeightMap
 
     sq = Superellipse(0.03, 0.011, eps, (0.012, -0.004), 0.7)
