@@ -335,20 +335,10 @@ class _ExactClearances:
         body_pose, pt_pose = ib[bp], it[pp]
         body = SQArray.at_poses(robot, self.D[body_pose, :dim], rot[bp])
         pts = self.D[pt_pose, :dim]
-        nb, n_pt = len(bp), len(pp)
-        # A point is the SQ with zero semi-axes: its support is its centre.
-        A = SQArray(
-            np.concatenate([body.axes, obs.axes[po]]),
-            np.concatenate([body.eps, obs.eps[po]]),
-            np.concatenate([body.rotation, obs.rotation[po]]),
-            np.concatenate([body.center, obs.center[po]]),
-        )
-        B = SQArray(
-            np.concatenate([obs.axes[bo], np.zeros((n_pt, dim))]),
-            np.concatenate([obs.eps[bo], np.ones((n_pt, 2))]),
-            np.concatenate([obs.rotation[bo], np.broadcast_to(np.eye(dim), (n_pt, dim, dim))]),
-            np.concatenate([obs.center[bo], pts]),
-        )
+        nb = len(bp)
+        # Body poses against obstacles, then obstacles against path points, in one batch.
+        A = SQArray.concat(body, obs.take(po))
+        B = SQArray.concat(obs.take(bo), SQArray.points(pts))
         init = np.concatenate(
             [
                 self._init(0, body_pose, bo, body.center - obs.center[bo]),

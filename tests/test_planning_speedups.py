@@ -100,10 +100,14 @@ def test_points_as_zero_axis_shapes_give_point_distances():
     semi-axes, whose GJK distance equals ``point_distances``."""
     shapes = _random_shapes(2, 50, seed=3)
     pts = np.random.default_rng(1).uniform(-3, 3, (50, 2))
-    P = SQArray(np.zeros((50, 2)), np.ones((50, 2)), np.tile(np.eye(2), (50, 1, 1)), pts)
-    got = distances(SQArray.from_shapes(shapes), P).distance
+    got = distances(SQArray.from_shapes(shapes), SQArray.points(pts)).distance
     ref = np.array([point_distances([s], p[None])[0, 0] for s, p in zip(shapes, pts, strict=True)])
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-7)
+    # Concatenated batches keep their rows in order.
+    both = SQArray.concat(SQArray.from_shapes(shapes[:20]), SQArray.points(pts[:30]))
+    assert len(both) == 50
+    np.testing.assert_array_equal(both.center[20:], pts[:30])
+    np.testing.assert_array_equal(both.axes[:20], SQArray.from_shapes(shapes[:20]).axes)
 
 
 def test_slerp_densify_and_angles_equal_scipy():

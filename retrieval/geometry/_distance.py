@@ -73,6 +73,29 @@ class SQArray:
             positions,
         )
 
+    @classmethod
+    def points(cls, points):
+        """Points as superquadrics with zero semi-axes (the support of a point is the point),
+        so point distances batch with shape distances: ``points`` (n, d)."""
+        points = np.asarray(points, float)
+        n, d = points.shape
+        return cls(
+            np.zeros((n, d)),
+            np.ones((n, 2)),
+            np.broadcast_to(np.eye(d), (n, d, d)),
+            points,
+        )
+
+    @classmethod
+    def concat(cls, *arrays):
+        """The rows of several SQArrays of one dimension, in order."""
+        return cls(
+            *(
+                np.concatenate([getattr(a, f) for a in arrays])
+                for f in ("axes", "eps", "rotation", "center")
+            )
+        )
+
     @property
     def dim(self):
         return self.center.shape[1]

@@ -168,7 +168,6 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
 
     def _endpoint_checks(self, scn):
         """Typed failures for start/goal outside the workspace or in collision (exact)."""
-        dim = scn.dim
         rob = scn.robot
 
         def outside(sh):
@@ -203,22 +202,9 @@ class Roadmap(_PathMixin, _DiagnoseMixin):
         hit = pt_dist = None
         if pa or pt_near:
             A = SQArray.from_shapes(pa + [scn.obstacles[i] for i in pt_near])
-            k = len(pt_near)
-            # A point is the SQ with zero semi-axes (its support is itself).
-            pts = SQArray(
-                np.zeros((k, dim)),
-                np.ones((k, 2)),
-                np.tile(np.eye(dim), (k, 1, 1)),
-                np.tile(gp, (k, 1)),
-            )
+            pts = SQArray.points(np.tile(gp, (len(pt_near), 1)))
             if pb:
-                B0 = SQArray.from_shapes(pb)
-                pts = SQArray(
-                    *(
-                        np.concatenate([getattr(B0, f), getattr(pts, f)])
-                        for f in ("axes", "eps", "rotation", "center")
-                    )
-                )
+                pts = SQArray.concat(SQArray.from_shapes(pb), pts)
             res = distances(A, pts)
             nb = len(pa)
             hit = res.overlap[:nb] | (res.distance[:nb] <= 0)
