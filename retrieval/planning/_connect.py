@@ -1,0 +1,167 @@
+"""Start and goal against the roadmap: exact endpoint checks and collision-checked links.
+
+Mixed into :class:`retrieval.planning.Roadmap`; the methods use its scenario, clearance field
+and graph.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from retrieval.geometry import SQArray, distances
+from retrieval.planning._graph import segment_clearance
+
+_N_CONNECT = 24  # nearest roadmap nodes tried for each of start and goal
+_KEEP_CONNECT = 4  # accepted links kept per endpoint
+
+
+class _ConnectMixin:
+    def _near(self, p, radius):
+        """Obstacles whose bounding sphere comes within ``radius`` of ``p``."""
+        obs = self.scenario.obstacles
+        if not obs:
+            return []
+        c = np.array([o.position for o in obs])
+        r = np.array([o.bounding_radius for o in obs])
+        return np.nonzero(np.linalg.norm(c - p, axis=1) <= r + radius)[0].tolist()
+
+    def _endpoint_checks(self, scn):
+        """Typed failures for start/goal outside the workspace or in collision (exact)."""
+        rob = scn.robot
+
+        def outside(sh):
+            lo, hi = sh.bounds()
+            return bool(np.any(lo < scn.lower) or np.any(hi > scn.upper))
+
+        poses = [("start", scn.robot_at(scn.start))]
+        if scn.goal_orientation is not None:
+            poses.append(("goal", scn.robot_at(scn.goal)))
+        for tag, sh in poses:
+            if outside(sh):
+                return (
+                    f"{tag}_outside_workspace",
+                    f"the robot at the {tag} pose leaves the workspace",
+                )
+        gp = scn.goal_position
+        inner = self.robot.r_min if max(rob.eps_array) <= 1.0 else 0.0
+        goal_out = scn.goal_orientation is None and bool(
+            np.any(gp - inner < scn.lower) or np.any(gp + inner > scn.upper)
+        )
+        pt_near = []
+        if scn.goal_orientation is None and not goal_out:
+            pt_near = self._near(gp, inner)
+        # One batched exact query: both poses against the obstacles near them, and (free goal
+        # orientation) the goal position against the obstacles near it.
+        pa, pb, tags = [], [], []
+        for tag, sh in poses:
+            near = self._near(sh.position, sh.bounding_radius)
+            pa += [sh] * len(near)
+            pb += [scn.obstacles[i] for i in near]
+            tags += [tag] * len(near)
+        hit = pt_dist = None
+        if pa or pt_near:
+            A = SQArray.from_shapes(pa + [scn.obstacles[i] for i in pt_near])
+            pts = SQArray.points(np.tile(gp, (len(pt_near), 1)))
+            if pb:
+                pts = SQArray.concat(SQArray.from_shapes(pb), pts)
+            res = distances(A, pts)
+            nb = len(pa)
+            hit = res.overlap[:nb] | (res.distance[:nb] <= 0)
+            pt_dist = res.distance[nb:]
+        if pa:
+            for tag in ("start", "goal"):
+                if any(h and t == tag for h, t in zip(hit, tags, strict=True)):
+                    return (
+                        f"{tag}_in_collision",
+                        f"the robot at the {tag} pose overlaps an obstacle",
+                    )
+        if scn.goal_orientation is None:
+            if goal_out:
+                return "goal_outside_workspace", "no robot orientation fits inside the workspace"
+            if pt_near and pt_dist.min() <= inner:
+                return "goal_in_collision", "the goal position is too close to an obstacle"
+        return None
+
+    def _links(self, G, p, other, clear_min, edges=True, direct=True):
+        """Collision-checked links from ``p`` to the roadmap, nearest first, and to ``other``.
+
+        Candidates are the nearest roadmap nodes and (``edges``) the projections of ``p`` onto
+        the edges at those nodes (the paper's projection, here only one candidate among
+        others: a projection can cross an obstacle, so every link is checked).
+
+        Returns
+        -------
+        links : list of (target, attach, clearance, bottleneck)
+            ``attach`` is ``("node", n)`` or ``("edge", a, b)``.
+        direct : float or None
+            Clearance of the straight link to ``other`` when it is free (None when not
+            asked for with ``direct``).
+        """
+        if G is self.G_free:
+            cand = self._free_nodes
+        else:
+            deg = np.array([G.degree(n) > 0 for n in range(len(self.nodes))], bool)
+            cand = np.nonzero(deg)[0]
+        out = []
+        if cand.size:
+            d = np.linalg.norm(self.nodes[cand] - p, axis=1)
+            order = cand[np.argsort(d)[:_N_CONNECT]]
+            targets = [self.nodes[n] for n in order]
+            attach = [("node", int(n)) for n in order]
+            if edges:
+                seen = set()
+                for n in order[:8]:
+                    for m in G.neighbors(int(n)):
+                        if not isinstance(m, (int, np.integer)):
+                            continue
+                        key = (min(int(n), int(m)), max(int(n), int(m)))
+                        if key in seen:
+                            continue
+                        seen.add(key)
+                        a, b = self.nodes[key[0]], self.nodes[key[1]]
+                        ab = b - a
+                        t = float(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-300))
+                        if 0.02 < t < 0.98:
+                            targets.append(a + t * ab)
+                            attach.append(("edge", key[0], key[1]))
+            T = np.array(targets)
+            dist = np.linalg.norm(T - p, axis=1)
+            rank = np.argsort(dist, kind="stable")
+            # Links are taken nearest first: check them in chunks in that order and stop once
+            # enough are accepted (each link's clearance does not depend on the others, so
+            # the accepted links are those of checking all at once; the far ones are the
+            # long, expensive ones).
+            lo = 0
+            while lo < len(rank) and len(out) < _KEEP_CONNECT:
+                chunk = rank[lo : lo + max(2 * _KEEP_CONNECT, lo)]
+                lo += len(chunk)
+                c, where, _ = segment_clearance(
+                    self.field, np.repeat(p[None], len(chunk), 0), T[chunk], self.step
+                )
+                for i, ci, wi in zip(chunk, c, where, strict=True):
+                    if ci > clear_min and len(out) < _KEEP_CONNECT:
+                        out.append((T[i], attach[i], float(ci), wi))
+        if not direct:
+            return out, None
+        c, _, _ = segment_clearance(self.field, p[None], other[None], self.step)
+        return out, (float(c[0]) if c[0] > clear_min else None)
+
+    def _attach(self, H, tag, p, links, pos):
+        """Add the links of endpoint ``tag`` at ``p`` to the graph ``H`` (new nodes in ``pos``)."""
+        for k, (q, att, c, _w) in enumerate(links):
+            if att[0] == "node":
+                target = att[1]
+            else:
+                _, a, b = att
+                if not H.has_edge(a, b):
+                    continue
+                target = (tag, k)
+                pos[target] = q
+                data = dict(H.edges[a, b])
+                for end in (a, b):
+                    e = dict(data)
+                    e["weight"] = float(np.linalg.norm(self.nodes[end] - q))
+                    H.add_edge(target, end, **e)
+            H.add_edge(tag, target, weight=float(np.linalg.norm(q - p)), clearance=c, planes=())
+
+    # -- query -----------------------------------------------------------------------------
