@@ -59,6 +59,36 @@ def top_edge_points(member, own, offset, depth, heights, K, T, plane, occlusion_
         Edge points in plane coordinates.
     occluded : ndarray, shape (n,), bool
     """
+    from perception._objects_jit import edge_pairs
+
+    if depth.dtype != np.float32:
+        return _top_edge_points_numpy(
+            member, own, offset, depth, heights, K, T, plane, occlusion_tol
+        )
+    o = np.ascontiguousarray(T[:3, 3], float)
+    n = np.ascontiguousarray(plane.normal, float)
+    edge, occluded = edge_pairs(
+        np.ascontiguousarray(member, bool),
+        np.ascontiguousarray(own, bool),
+        depth,
+        np.asarray(heights, float),
+        int(offset[0]),
+        int(offset[1]),
+        np.ascontiguousarray(K, float),
+        np.ascontiguousarray(T[:3, :3], float),
+        o,
+        n,
+        float(plane.offset + n @ o),
+        # The reference compares in the depth image's precision.
+        np.float32(occlusion_tol),
+    )
+    if len(edge) == 0:
+        return np.zeros((0, 2)), occluded
+    return plane.to_plane(edge), occluded
+
+
+def _top_edge_points_numpy(member, own, offset, depth, heights, K, T, plane, occlusion_tol):
+    """:func:`top_edge_points` in array operations (the compiled kernel's reference)."""
     r0, c0 = int(offset[0]), int(offset[1])
     m = member
     h, w = m.shape

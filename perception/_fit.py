@@ -182,8 +182,9 @@ def _starts(pts):
     axes = np.concatenate([cs, np.stack([-cs[:, 1], cs[:, 0]], axis=1)])  # (2 n_starts, 2)
     proj = d @ axes.T
     ns = len(ths)
-    lo = np.stack([proj.min(axis=0)[:ns], proj.min(axis=0)[ns:]], axis=1)
-    hi = np.stack([proj.max(axis=0)[:ns], proj.max(axis=0)[ns:]], axis=1)
+    p_lo, p_hi = proj.min(axis=0), proj.max(axis=0)
+    lo = np.stack([p_lo[:ns], p_lo[ns:]], axis=1)
+    hi = np.stack([p_hi[:ns], p_hi[ns:]], axis=1)
     mid = 0.5 * (lo + hi)
     starts = []
     for j, th in enumerate(ths):

@@ -27,7 +27,7 @@ from perception._heightmap import build_heightmap, percentile_linear, points_to_
 from perception._plane import fit_shelf_plane
 from perception._points import depth_to_points, organized_outlier_mask, validate_inputs
 from perception._quality import _boundaries, _quality
-from perception._segment import _u8, segment_heightmap
+from perception._segment import _segment_faces, _u8
 from perception._types import (
     STATUS_NO_PLANE,
     STATUS_NOTHING_SEEN,
@@ -83,25 +83,35 @@ def _canonical_world(sq_plane, plane):
     return Superellipse(a, b, sq_plane.eps, (float(c[0]), float(c[1])), th)
 
 
-def _top_face(reg, crop, hm, hfill, params, noise):
+def _top_face(reg, crop, hm, hfill, params, noise, known=None):
     """Top height and top-face mask (hole-filled, height-map crop) of one segment.
 
     ``reg`` is the segment's mask on the height-map crop ``crop`` (a pair of slices) that
-    holds it with a margin of two cells.
+    holds it with a margin of two cells. ``known``: the segmentation's analysis of the same
+    top band, ``(box, h_top, face_labels, stats)`` on the segment's box (see
+    :func:`perception._segment._split_top_faces`), used instead of repeating it.
     """
     import cv2
 
-    hts = hfill[crop]
-    valid_h = hts[reg & np.isfinite(hm.height[crop])]
-    if valid_h.size == 0:
-        valid_h = hts[reg]
-    h_top = percentile_linear(valid_h, 95)
     band = max(params.top_band, 6.0 * noise)
-    top = _u8(reg & (hts >= h_top - band))
-    n_cc, cc, stats, _ = cv2.connectedComponentsWithStats(top, connectivity=8)
+    if known is None:
+        hts = hfill[crop]
+        valid_h = hts[reg & np.isfinite(hm.height[crop])]
+        if valid_h.size == 0:
+            valid_h = hts[reg]
+        h_top = percentile_linear(valid_h, 95)
+        top = _u8(reg & (hts >= h_top - band))
+        n_cc, cc, stats, _ = cv2.connectedComponentsWithStats(top, connectivity=8)
+        box = crop
+    else:
+        box, h_top, cc, stats = known
+        n_cc = len(stats)
     if n_cc <= 1:
         return None
-    top = _u8(cc == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])))
+    big = cc == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    top = np.zeros(reg.shape, np.uint8)
+    r, c = box[0].start - crop[0].start, box[1].start - crop[1].start
+    top[r : r + big.shape[0], c : c + big.shape[1]] = big
     contours, _ = cv2.findContours(top, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     filled = np.zeros_like(top)
     cv2.drawContours(filled, contours, -1, 1, thickness=-1)
@@ -152,6 +162,7 @@ def fit_objects(
     heights_img,
     noise=0.0,
     pixel_boxes=None,
+    faces=None,
 ):
     """Fit every labelled segment.
 
@@ -177,6 +188,8 @@ def fit_objects(
     pixel_boxes : list, optional
         Bounding boxes (pairs of slices, or None) of the segments 1..K in ``pixel_label``,
         when already known.
+    faces : dict, optional
+        Top-face analyses the segmentation already made (segment -> see :func:`_top_face`).
 
     Returns
     -------
@@ -201,7 +214,8 @@ def fit_objects(
         if cell_boxes[k - 1] is None or pixel_boxes[k - 1] is None:
             continue
         crop = _grown(cell_boxes[k - 1], 2, labels.shape)
-        top = _top_face(labels[crop] == k, crop, hm, hfill, params, noise)
+        known = None if faces is None else faces.get(k)
+        top = _top_face(labels[crop] == k, crop, hm, hfill, params, noise, known)
         if top is None:
             continue
         h_top, band, top_mask, top_origin = top
@@ -216,8 +230,9 @@ def fit_objects(
         # The height map keeps the highest point per cell (biased up by noise): the object's
         # height is the median over its top-face pixels instead.
         h_face = hts[member & own]
-        if np.isfinite(h_face).any():
-            h_top = float(np.nanmedian(h_face))
+        h_face = h_face[np.isfinite(h_face)]  # the nanmedian, at a third of its cost
+        if h_face.size:
+            h_top = float(np.median(h_face))
         w = np.where(occluded, params.occluded_weight, 1.0)
         uv, w = _even_subsample(uv, w, params.max_fit_points)
         todo.append((k, uv, w, h_top, top_mask, top_origin))
@@ -363,7 +378,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     timings["heightmap"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    labels, hfill, n_dropped = segment_heightmap(hm, params, spacing, plane.noise_sigma)
+    labels, hfill, n_dropped, faces = _segment_faces(hm, params, spacing, plane.noise_sigma)
     timings["segment"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -397,6 +412,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
         heights_img,
         plane.noise_sigma,
         boxes,
+        faces,
     )
     new_id = np.zeros(int(labels.max()) + 1, np.int32)
     for i, (k, *_rest) in enumerate(fits):

@@ -58,6 +58,38 @@ def _region_iou(sq, top_mask, top_origin, hm):
     Cells are inside when ``|u/a|^(2/eps) + |v/b|^(2/eps) <= 1`` (the gauge test without
     its root); only cells in the footprint's bounding box are tested.
     """
+    from perception._objects_jit import footprint_counts
+
+    box = _iou_box(sq, top_mask, top_origin, hm)
+    if box is None:
+        return 0.0
+    r_lo, r_hi, c_lo, c_hi, n_top = box
+    n_in, inter = footprint_counts(
+        np.ascontiguousarray(top_mask, bool),
+        r_lo,
+        r_hi,
+        c_lo,
+        c_hi,
+        int(top_origin[0]),
+        int(top_origin[1]),
+        float(hm.u0),
+        float(hm.v0),
+        float(hm.resolution),
+        float(sq.center[0]),
+        float(sq.center[1]),
+        float(np.cos(sq.theta)),
+        float(np.sin(sq.theta)),
+        float(sq.a),
+        float(sq.b),
+        2.0 / sq.eps,
+    )
+    union = n_in + n_top - inter
+    return float(inter / union) if union else 0.0
+
+
+def _iou_box(sq, top_mask, top_origin, hm):
+    """The crop cells that may hold the footprint ``(r_lo, r_hi, c_lo, c_hi)`` and the
+    top face's cell count; None when the box is empty."""
     h, w = top_mask.shape
     # The rotated local box [-a, a] x [-b, b] holds the shape (cheaper than ``sq.bounds()``).
     half = np.abs(sq.rotation) @ sq.axes
@@ -69,7 +101,17 @@ def _region_iou(sq, top_mask, top_origin, hm):
     r_hi = min(int(np.ceil((hi[1] - hm.v0) / res - 0.5)) - top_origin[0] + 1, h)
     n_top = int(np.count_nonzero(top_mask))
     if c_hi <= c_lo or r_hi <= r_lo:
+        return None
+    return r_lo, r_hi, c_lo, c_hi, n_top
+
+
+def _region_iou_numpy(sq, top_mask, top_origin, hm):
+    """:func:`_region_iou` in array operations (the compiled kernel's reference)."""
+    box = _iou_box(sq, top_mask, top_origin, hm)
+    if box is None:
         return 0.0
+    r_lo, r_hi, c_lo, c_hi, n_top = box
+    res = hm.resolution
     u = hm.u0 + (np.arange(c_lo, c_hi) + top_origin[1] + 0.5) * res - sq.center[0]
     v = hm.v0 + (np.arange(r_lo, r_hi) + top_origin[0] + 0.5) * res - sq.center[1]
     c, s = np.cos(sq.theta), np.sin(sq.theta)

@@ -176,11 +176,19 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
     may show no neck either; their tops are still two separate faces when there is any gap
     between them. Each large face becomes a segment and the segment's other cells go to the
     nearest face; otherwise the fit, which keeps one top face, would drop an object.
+
+    Returns
+    -------
+    regions : ndarray
+    faces : dict
+        Segment -> ``(box, h_top, face_labels, stats)`` of the segments looked at and not
+        split: the fit's top-face analysis of that segment, already done (same band).
     """
     import cv2
     from scipy.ndimage import find_objects
 
     out = regions.copy()
+    faces = {}
     n_reg = int(regions.max())
     next_id = n_reg + 1
     sizes = np.bincount(regions.ravel(), minlength=n_reg + 1)
@@ -198,6 +206,7 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
         n, lab, stats, _ = cv2.connectedComponentsWithStats(face, connectivity=8)
         big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_cells) + 1
         if big.size < 2:
+            faces[k] = (box, h_top, lab, stats)
             continue
         seeds = np.where(_member_lut(big, n)[lab], lab, 0)
         _, near = cv2.distanceTransformWithLabels(
@@ -210,7 +219,7 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
         for j, b in enumerate(big):
             crop[reg & (part == b)] = k if j == 0 else next_id
             next_id += j > 0
-    return out
+    return out, faces
 
 
 def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
@@ -234,11 +243,18 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     n_dropped : int
         Blobs and segments dropped as too small.
     """
+    labels, hfill, n_dropped, _faces = _segment_faces(hm, params, spacing_cells, noise_sigma)
+    return labels, hfill, n_dropped
+
+
+def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
+    """:func:`segment_heightmap`, also returning the top faces its split analysis found
+    (final segment -> ``(box, h_top, face_labels, stats)``, see :func:`_split_top_faces`)."""
     import cv2
 
     res = hm.resolution
     valid = np.isfinite(hm.height)
-    h0 = np.where(valid, hm.height, 0.0).astype(np.float32)
+    h0 = np.where(valid, hm.height, np.float32(0.0)).astype(np.float32, copy=False)
     r_close = int(np.clip(np.ceil(spacing_cells), 1, 6))
     kc = _disk(r_close)
     mask = cv2.morphologyEx(_u8(valid), cv2.MORPH_CLOSE, kc)
@@ -253,8 +269,8 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     small_holes = small_holes[~np.isin(small_holes, border)]
     if small_holes.size:
         mask[_member_lut(small_holes, n_h)[hl]] = 1
-    hfill = np.where(valid, h0, cv2.morphologyEx(h0, cv2.MORPH_CLOSE, kc)) * mask
-    hfill = hfill.astype(np.float32)
+    hfill = np.where(valid, h0, cv2.morphologyEx(h0, cv2.MORPH_CLOSE, kc))
+    hfill *= mask.view(bool)
     # Heights for the filled holes, grown in from their rims (a hole of the allowed area is at
     # most 7 cells deep at 1 mm); a 0 there would read as a deep pit ringed by height jumps.
     need = (mask > 0) & (hfill <= 0)
@@ -271,13 +287,14 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     if small.size:
         mask[_member_lut(small, n_blob)[blob]] = 0
     if not mask.any():
-        return np.zeros(mask.shape, np.int32), hfill, n_dropped
+        return np.zeros(mask.shape, np.int32), hfill, n_dropped, {}
     # Height jumps: local max - local min within the blob (outside cells excluded from both).
     big = np.float32(1e6)
     # A 5x5 median first: single noisy cells must not cut holes into a flat top.
     hmed = cv2.medianBlur(hfill, 5)
-    hmax = cv2.dilate(np.where(mask > 0, hmed, -big).astype(np.float32), _disk(1))
-    hmin = cv2.erode(np.where(mask > 0, hmed, big).astype(np.float32), _disk(1))
+    inside = mask.view(bool)
+    hmax = cv2.dilate(np.where(inside, hmed, -big), _disk(1))
+    hmin = cv2.erode(np.where(inside, hmed, big), _disk(1))
     # The 5x5 median leaves about a quarter of the per-cell noise (measured: 99.9 % of the
     # 3x3 ranges on flat tops below 3.6 mm at sigma = 2 mm), so 2.5 sigma still clears it;
     # 6 sigma (12 mm) merged touching objects with an 8.8 mm step.
@@ -289,7 +306,7 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     n_j, jl, js, _ = cv2.connectedComponentsWithStats(_u8(jump), connectivity=8)
     if n_j > 1:
         jump &= _member_lut(np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:], n_j)[jl]
-    core = _u8((mask > 0) & ~jump)
+    core = _u8(inside & ~jump)
     dt = cv2.distanceTransform(core, cv2.DIST_L2, 5)
     markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
     n_mark = int(markers.max())
@@ -301,22 +318,26 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
         hmax_all = max(float(hfill.max()), 1e-6)
         img = np.clip(hfill / hmax_all * 255.0, 0, 255).astype(np.uint8)
         wm = markers.copy()
-        wm[mask == 0] = n_mark + 1
+        wm[~inside] = n_mark + 1
         lab = cv2.watershed(cv2.merge([img, img, img]), wm)
         regions = np.where((lab > 0) & (lab <= n_mark), lab, 0)
     # Give every remaining blob cell (jumps, watershed lines, thin parts) the nearest region.
-    unassigned = (mask > 0) & (regions == 0)
-    if unassigned.any() and (regions > 0).any():
-        src = _u8(regions == 0)
+    free = regions == 0
+    unassigned = inside & free
+    if unassigned.any() and not free.all():
+        src = _u8(free)
         _, near = cv2.distanceTransformWithLabels(
             src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
         )
         lut = np.zeros(int(near.max()) + 1, np.int64)
-        zero_pix = regions > 0
+        zero_pix = ~free
         lut[near[zero_pix]] = regions[zero_pix]
-        regions = np.where(unassigned, lut[near], regions)
-    regions = np.where(mask > 0, regions, 0)
-    regions = _split_top_faces(
+        # Only the unassigned cells are looked up (a gather over the whole map cost 3x more).
+        regions = regions.astype(np.int64)
+        todo = np.flatnonzero(unassigned)
+        regions.flat[todo] = lut[near.flat[todo]]
+    regions = np.where(inside, regions, 0)
+    regions, faces = _split_top_faces(
         regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
     )
     # Relabel 1..K, dropping tiny segments.
@@ -329,4 +350,5 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     n_dropped += int(np.sum(counts < min_cells))
     lut = np.zeros(int(regions.max()) + 1, np.int32)
     lut[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
-    return lut[regions], hfill, n_dropped
+    faces = {int(lut[k]): f for k, f in faces.items() if lut[k] > 0}
+    return lut[regions], hfill, n_dropped, faces

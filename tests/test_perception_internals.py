@@ -192,3 +192,103 @@ def test_compiled_point_loops_equal_their_array_versions():
         np.testing.assert_array_equal(got, ref)
         # One neighbour is never enough (inf); with more, isolated points are inf.
         assert np.isinf(got).all() if m == 1 else np.isinf(got).any() and np.isfinite(got).any()
+
+
+def _scene54_noisy():
+    from perception._cli import ROI_MARGIN
+    from perception._synthetic import add_depth_noise
+    from perception._types import PerceptionParams
+    from tests._fixtures_perception import SCENE54_K, SCENE54_SHELF, SCENE54_T, scene54_render
+
+    _prisms, depth = scene54_render()
+    noisy = add_depth_noise(depth, 0.002, 0.03, np.random.default_rng(5))
+    (x0, y0), (x1, y1) = SCENE54_SHELF
+    m = ROI_MARGIN
+    params = PerceptionParams(roi=((x0 + m, y0 + m), (x1 - m, y1 - m)))
+    return [depth, noisy], SCENE54_K, SCENE54_T, params
+
+
+def test_compiled_edge_pairs_equal_array_version(monkeypatch):
+    """The compiled outline pairs are the array version's, pair for pair, on a cluttered
+    frame with occlusions, side walls, noise and dropout."""
+    import perception._pipeline as pl
+    from perception import perceive
+    from perception._edges import _top_edge_points_numpy
+
+    calls = []
+    real = pl.top_edge_points
+    monkeypatch.setattr(pl, "top_edge_points", lambda *a: (calls.append(a), real(*a))[1])
+    depths, K, T, params = _scene54_noisy()
+    for depth in depths:
+        perceive(depth, K, T, params=params)
+    assert len(calls) >= 16
+    n_occ = 0
+    for args in calls:
+        uv, occ = top_edge_points(*args)
+        uv_ref, occ_ref = _top_edge_points_numpy(*args)
+        assert uv.shape == uv_ref.shape and len(uv) > 0
+        np.testing.assert_allclose(uv, uv_ref, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(occ, occ_ref)
+        n_occ += int(occ.sum())
+    assert n_occ > 0  # the frame has occlusion edges, so that branch is compared too
+
+
+def test_compiled_footprint_raster_equals_array_version():
+    """IoU of a fitted footprint with a top face, compiled, equals the array version exactly
+    across exponents, aspects up to 5, angles and crop offsets."""
+    from perception._quality import _region_iou, _region_iou_numpy
+    from perception._types import HeightMap
+
+    rng = np.random.default_rng(11)
+    hm = HeightMap(np.zeros((1, 1), np.float32), np.zeros((1, 1), np.int32), -0.07, -0.05, 0.001)
+    for eps in (0.05, 0.1, 0.4, 1.0, 1.5, 1.9):
+        for _ in range(4):
+            b = float(rng.uniform(0.006, 0.03))
+            sq = Superellipse(
+                b * float(rng.uniform(1.0, 5.0)),
+                b,
+                eps,
+                tuple(rng.uniform(-0.01, 0.01, 2)),
+                float(rng.uniform(-np.pi, np.pi)),
+            )
+            origin = (int(rng.integers(0, 20)), int(rng.integers(0, 20)))
+            mask = rng.random((120, 140)) < 0.6
+            got = _region_iou(sq, mask, origin, hm)
+            assert got == _region_iou_numpy(sq, mask, origin, hm)
+            assert 0.0 < got < 1.0
+    far = Superellipse(0.01, 0.01, 1.0, (5.0, 5.0), 0.0)  # box outside the crop
+    assert _region_iou(far, mask, (0, 0), hm) == _region_iou_numpy(far, mask, (0, 0), hm) == 0.0
+
+
+def test_top_faces_reused_from_segmentation_equal_fresh_analysis(monkeypatch):
+    """The fit reuses the segmentation's top-band analysis of unsplit segments: it must be
+    the analysis the fit would have made (height, band and hole-filled face mask)."""
+    import perception._pipeline as pl
+    from perception import perceive
+    from tests._fixtures_perception import cached_render
+
+    real = pl._top_face
+    n_known = 0
+
+    def checked(reg, crop, hm, hfill, params, noise, known=None):
+        nonlocal n_known
+        got = real(reg, crop, hm, hfill, params, noise, known)
+        fresh = real(reg, crop, hm, hfill, params, noise)
+        if known is not None:
+            n_known += 1
+        assert (got is None) == (fresh is None)
+        if got is not None:
+            assert got[0] == fresh[0] and got[1] == fresh[1] and got[3] == fresh[3]
+            np.testing.assert_array_equal(got[2], fresh[2])
+        return got
+
+    monkeypatch.setattr(pl, "_top_face", checked)
+    depths, K, T, params = _scene54_noisy()
+    for depth in depths:
+        perceive(depth, K, T, params=params)
+    from tests._fixtures_perception import K as K0
+    from tests._fixtures_perception import T as T0
+
+    for key in ("touching_same_height", "touching_box_cylinder", "aspect5"):
+        perceive(cached_render(key), K0, T0)
+    assert n_known >= 20
