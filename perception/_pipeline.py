@@ -64,13 +64,22 @@ def object_points(points, pixel, shape, plane, K, origin, params):
     threshold : float
         The height threshold used.
     """
+    from perception._points_jit import above_in_roi
+
     heights = plane.height(points)
     thr = max(params.min_height, params.height_sigmas * plane.noise_sigma)
-    above = (heights > thr) & (heights < params.max_height)
-    if params.roi is not None:
-        (x0, y0), (x1, y1) = params.roi
-        above &= (points[:, 0] >= x0) & (points[:, 0] <= x1)
-        above &= (points[:, 1] >= y0) & (points[:, 1] <= y1)
+    (x0, y0), (x1, y1) = ((0.0, 0.0), (0.0, 0.0)) if params.roi is None else params.roi
+    above = above_in_roi(
+        np.ascontiguousarray(points, float),
+        heights,
+        float(thr),
+        float(params.max_height),
+        float(x0),
+        float(y0),
+        float(x1),
+        float(y1),
+        params.roi is not None,
+    )
     keep = organized_outlier_mask(
         points, pixel, shape, above, K, origin, params.outlier_neighbors, params.outlier_std_ratio
     )

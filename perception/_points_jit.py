@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["backproject", "neighbour_means"]
+__all__ = ["backproject", "neighbour_means", "above_in_roi"]
 
 
 @numba.njit(cache=True)
@@ -107,3 +107,21 @@ def neighbour_means(p, flat, n_cells, offsets, m):
                 count += 1
         near[i] = np.float64(total) / np.float64(max(count, 1)) if count >= 2 else np.inf
     return near
+
+
+@numba.njit(cache=True)
+def above_in_roi(points, heights, lo, hi, x0, y0, x1, y1, use_roi):
+    """``lo < heights < hi``, and with ``use_roi`` ``x0 <= x <= x1`` and ``y0 <= y <= y1``
+    of the points: the object-point selection in one pass instead of nine."""
+    n = heights.shape[0]
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        h = heights[i]
+        if not (h > lo and h < hi):
+            continue
+        if use_roi:
+            x, y = points[i, 0], points[i, 1]
+            if not (x >= x0 and x <= x1 and y >= y0 and y <= y1):
+                continue
+        out[i] = True
+    return out

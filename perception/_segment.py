@@ -51,11 +51,16 @@ def _member_lut(ids, n):
 def _ladder(dt, min_peak):
     """The crop of ``dt`` that reaches ``min_peak`` (a pair of slices) and the descending
     geometric ladder of levels from its top down to ``min_peak``; None if nothing reaches it."""
-    top = float(dt.max())
-    if top < min_peak:
+    from perception._tree_jit import reach_box
+
+    if dt.size == 0:
         return None
-    rows, cols = np.nonzero(dt >= min_peak)
-    crop = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
+    # The distance transform is float32 (a float64 field would compare in float64).
+    dt = np.ascontiguousarray(dt)
+    top, r0, r1, c0, c1 = reach_box(dt, dt.dtype.type(min_peak))
+    if top < min_peak or r1 <= r0:
+        return None
+    crop = (slice(r0, r1), slice(c0, c1))
     n_lev = int(np.floor(np.log(min_peak / top) / np.log(_LEVEL_FACTOR))) + 1
     levels = top * _LEVEL_FACTOR ** np.arange(1, n_lev + 1)
     levels = levels[levels >= min_peak]
@@ -180,14 +185,17 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
     Returns
     -------
     regions : ndarray
+        ``regions`` itself when nothing was split.
     faces : dict
         Segment -> ``(box, h_top, face_labels, stats)`` of the segments looked at and not
         split: the fit's top-face analysis of that segment, already done (same band).
+    sizes : ndarray or None
+        Cell count per label of the returned map (None when something was split).
     """
     import cv2
     from scipy.ndimage import find_objects
 
-    out = regions.copy()
+    out = None  # copied on the first split
     faces = {}
     n_reg = int(regions.max())
     next_id = n_reg + 1
@@ -215,11 +223,13 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
         lut = np.zeros(int(near.max()) + 1, np.int64)
         lut[near[seeds > 0]] = seeds[seeds > 0]
         part = lut[near]
+        if out is None:
+            out = regions.copy()
         crop = out[r0:r1, c0:c1]
         for j, b in enumerate(big):
             crop[reg & (part == b)] = k if j == 0 else next_id
             next_id += j > 0
-    return out, faces
+    return (regions, faces, sizes) if out is None else (out, faces, None)
 
 
 def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
@@ -288,13 +298,16 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
         mask[_member_lut(small, n_blob)[blob]] = 0
     if not mask.any():
         return np.zeros(mask.shape, np.int32), hfill, n_dropped, {}
+    from perception import _segment_jit as kj
+
     # Height jumps: local max - local min within the blob (outside cells excluded from both).
     big = np.float32(1e6)
     # A 5x5 median first: single noisy cells must not cut holes into a flat top.
     hmed = cv2.medianBlur(hfill, 5)
     inside = mask.view(bool)
-    hmax = cv2.dilate(np.where(inside, hmed, -big), _disk(1))
-    hmin = cv2.erode(np.where(inside, hmed, big), _disk(1))
+    hi_in, lo_in = kj.range_inputs(inside, hmed, big)
+    hmax = cv2.dilate(hi_in, _disk(1))
+    hmin = cv2.erode(lo_in, _disk(1))
     # The 5x5 median leaves about a quarter of the per-cell noise (measured: 99.9 % of the
     # 3x3 ranges on flat tops below 3.6 mm at sigma = 2 mm), so 2.5 sigma still clears it;
     # 6 sigma (12 mm) merged touching objects with an 8.8 mm step.
@@ -302,47 +315,39 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     # Steps between touching objects lie inside the blob and run in lines; the ring of side
     # points along a blob's rim and lone noisy cells are neither, and would only thin the
     # blob (making false necks): keep jumps away from the rim and in components of 4+ cells.
-    jump = ((hmax - hmin) > jump_thr) & (cv2.erode(mask, _disk(2)) > 0)
-    n_j, jl, js, _ = cv2.connectedComponentsWithStats(_u8(jump), connectivity=8)
-    if n_j > 1:
-        jump &= _member_lut(np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:], n_j)[jl]
-    core = _u8(inside & ~jump)
+    # (The range is float32, compared with the threshold in float32.)
+    jump = kj.jump_cells(hmax, hmin, np.float32(jump_thr), cv2.erode(mask, _disk(2)))
+    n_j, jl, js, _ = cv2.connectedComponentsWithStats(jump, connectivity=8)
+    keep_j = _member_lut(np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:], n_j)
+    core = kj.jump_core(jump.view(bool), inside, jl, keep_j)
     dt = cv2.distanceTransform(core, cv2.DIST_L2, 5)
     markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
     n_mark = int(markers.max())
     if n_mark == 0:
         regions = cv2.connectedComponents(core, connectivity=8)[1]
+        free, n_free, any_region = kj.free_cells(regions, inside)
     else:
         # OpenCV's watershed floods by the colour difference between neighbours: on the height
         # map that puts borders on height steps, and on a flat top it is a geodesic split.
         hmax_all = max(float(hfill.max()), 1e-6)
-        img = np.clip(hfill / hmax_all * 255.0, 0, 255).astype(np.uint8)
-        wm = markers.copy()
-        wm[~inside] = n_mark + 1
-        lab = cv2.watershed(cv2.merge([img, img, img]), wm)
-        regions = np.where((lab > 0) & (lab <= n_mark), lab, 0)
+        img, wm = kj.watershed_inputs(hfill, hmax_all, markers, inside, n_mark + 1)
+        lab = cv2.watershed(img, wm)
+        regions, free, n_free, any_region = kj.split_regions(lab, n_mark, inside)
     # Give every remaining blob cell (jumps, watershed lines, thin parts) the nearest region.
-    free = regions == 0
-    unassigned = inside & free
-    if unassigned.any() and not free.all():
-        src = _u8(free)
+    if n_free and any_region:
         _, near = cv2.distanceTransformWithLabels(
-            src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+            free, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
         )
-        lut = np.zeros(int(near.max()) + 1, np.int64)
-        zero_pix = ~free
-        lut[near[zero_pix]] = regions[zero_pix]
-        # Only the unassigned cells are looked up (a gather over the whole map cost 3x more).
-        regions = regions.astype(np.int64)
-        todo = np.flatnonzero(unassigned)
-        regions.flat[todo] = lut[near.flat[todo]]
-    regions = np.where(inside, regions, 0)
-    regions, faces = _split_top_faces(
+        regions = kj.fill_nearest(regions, near, inside)
+    else:
+        regions = np.where(inside, regions, 0)
+    regions, faces, all_counts = _split_top_faces(
         regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
     )
     # Relabel 1..K, dropping tiny segments.
     # Label counts by bincount (np.unique sorts every labelled cell).
-    all_counts = np.bincount(regions.ravel())
+    if all_counts is None:
+        all_counts = np.bincount(regions.ravel())
     ids = np.flatnonzero(all_counts)
     ids = ids[ids > 0]
     counts = all_counts[ids]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["tree_markers"]
+__all__ = ["tree_markers", "reach_box"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -220,6 +220,28 @@ def _tree_kernel(dt, levels, ratio):
         if final[r] > 0 and markers[j] == 0:
             markers[j] = final[r]
     return cells, markers
+
+
+@numba.njit(cache=True)
+def reach_box(dt, min_peak):
+    """The maximum of ``dt`` and the bounding rows and columns ``(r0, r1, c0, c1)``
+    (half-open) of its cells ``>= min_peak`` (empty: ``r1 <= r0``), in one pass.
+
+    ``min_peak`` has the type of ``dt`` (the comparison NumPy makes of a float32 map with a
+    Python float is in float32)."""
+    h, w = dt.shape
+    top = dt[0, 0]
+    r0, r1, c0, c1 = h, 0, w, 0
+    for i in range(h):
+        for j in range(w):
+            v = dt[i, j]
+            top = max(top, v)
+            if v >= min_peak:
+                r0 = min(r0, i)
+                r1 = max(r1, i + 1)
+                c0 = min(c0, j)
+                c1 = max(c1, j + 1)
+    return np.float64(top), r0, r1, c0, c1
 
 
 def tree_markers(dt, levels, ratio):

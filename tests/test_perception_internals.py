@@ -292,3 +292,70 @@ def test_top_faces_reused_from_segmentation_equal_fresh_analysis(monkeypatch):
     for key in ("touching_same_height", "touching_box_cylinder", "aspect5"):
         perceive(cached_render(key), K0, T0)
     assert n_known >= 20
+
+
+def test_compiled_segmentation_steps_equal_array_expressions():
+    """Each compiled per-cell step of the segmentation gives its array expression (the code
+    it replaced), including NumPy's float32 arithmetic of float32 maps with Python floats."""
+    import cv2
+
+    from perception import _segment_jit as kj
+    from perception._tree_jit import reach_box
+
+    rng = np.random.default_rng(8)
+    for _ in range(6):
+        h, w = int(rng.integers(20, 90)), int(rng.integers(20, 90))
+        inside = rng.random((h, w)) < 0.7
+        hmed = (rng.random((h, w)) * 0.05).astype(np.float32)
+        big = np.float32(1e6)
+        hi, lo = kj.range_inputs(inside, hmed, big)
+        np.testing.assert_array_equal(hi, np.where(inside, hmed, -big).astype(np.float32))
+        np.testing.assert_array_equal(lo, np.where(inside, hmed, big).astype(np.float32))
+        hmax, hmin = cv2.dilate(hi, np.ones((3, 3), np.uint8)), cv2.erode(lo, np.ones((3, 3)))
+        rim = (rng.random((h, w)) < 0.8).astype(np.uint8)
+        thr = 0.0123456789  # not a float32: the comparison must still be NumPy's
+        jump = kj.jump_cells(hmax, hmin, np.float32(thr), rim)
+        np.testing.assert_array_equal(jump.view(bool), ((hmax - hmin) > thr) & (rim > 0))
+        n_j, jl = cv2.connectedComponents(jump, connectivity=8)
+        keep = rng.random(n_j) < 0.5
+        core = kj.jump_core(jump.view(bool), inside, jl, keep)
+        np.testing.assert_array_equal(core.view(bool), inside & ~(jump.view(bool) & keep[jl]))
+        markers = rng.integers(0, 5, (h, w)).astype(np.int32)
+        scale = float(hmed.max()) * 1.0000001
+        img, wm = kj.watershed_inputs(hmed, scale, markers, inside, 5)
+        ref = np.clip(hmed / scale * 255.0, 0, 255).astype(np.uint8)
+        np.testing.assert_array_equal(img, cv2.merge([ref, ref, ref]))
+        np.testing.assert_array_equal(wm, np.where(inside, markers, 5))
+        lab = rng.integers(-1, 7, (h, w)).astype(np.int32)
+        regions, free, n_free, any_region = kj.split_regions(lab, 5, inside)
+        ref = np.where((lab > 0) & (lab <= 5), lab, 0)
+        np.testing.assert_array_equal(regions, ref)
+        np.testing.assert_array_equal(free.view(bool), ref == 0)
+        assert n_free == np.count_nonzero(inside & (ref == 0)) and any_region == (ref > 0).any()
+        f2, n2, a2 = kj.free_cells(ref, inside)
+        np.testing.assert_array_equal(f2, free)
+        assert (n2, a2) == (n_free, any_region)
+        _, near = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 5, labelType=1)
+        lut = np.zeros(int(near.max()) + 1, np.int64)
+        lut[near[ref > 0]] = ref[ref > 0]
+        expected = np.where(inside, np.where(ref == 0, lut[near], ref), 0)
+        np.testing.assert_array_equal(kj.fill_nearest(regions, near, inside), expected)
+        dt = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 5)
+        peak = float(np.sort(dt.ravel())[-20]) + 1e-9  # a level between float32 values
+        top, r0, r1, c0, c1 = reach_box(dt, np.float32(peak))
+        rows, cols = np.nonzero(dt >= peak)
+        assert top == float(dt.max())
+        assert (r0, r1, c0, c1) == (rows.min(), rows.max() + 1, cols.min(), cols.max() + 1)
+
+
+def test_compiled_object_point_selection_equals_masks():
+    from perception._points_jit import above_in_roi
+
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-0.5, 0.5, (5000, 3))
+    hts = rng.uniform(-0.02, 0.4, 5000)
+    ref = (hts > 0.004) & (hts < 0.35)
+    np.testing.assert_array_equal(above_in_roi(pts, hts, 0.004, 0.35, 0, 0, 0, 0, False), ref)
+    ref &= (pts[:, 0] >= -0.2) & (pts[:, 0] <= 0.3) & (pts[:, 1] >= -0.1) & (pts[:, 1] <= 0.25)
+    got = above_in_roi(pts, hts, 0.004, 0.35, -0.2, -0.1, 0.3, 0.25, True)
+    np.testing.assert_array_equal(got, ref)
