@@ -128,10 +128,18 @@ def footprint_counts(
             big = max(lu, lv)
             if big <= sure_r or lu + lv <= 1.0:
                 inside = True
-            elif big <= 1.0:
-                inside = lu**p + lv**p <= 1.0
-            else:
+            elif big > 1.0:
                 inside = False
+            else:
+                # The unit disk lies inside the p-ball for p >= 2 and holds it for p <= 2:
+                # the powers are needed on one side of the circle only.
+                r2 = lu * lu + lv * lv
+                if p >= 2.0 and r2 <= 1.0:
+                    inside = True
+                elif p <= 2.0 and r2 > 1.0:
+                    inside = False
+                else:
+                    inside = lu**p + lv**p <= 1.0
             if inside:
                 n_in += 1
                 if top_mask[r, col]:

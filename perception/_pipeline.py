@@ -152,7 +152,8 @@ def _clean_member(member):
 
 def _even_subsample(uv, weights, n_max):
     """At most ``n_max`` points, evenly spread in angle about the centroid."""
-    order = np.argsort(np.arctan2(*(uv - uv.mean(axis=0)).T[::-1]))
+    c = uv.mean(axis=0)
+    order = np.argsort(np.arctan2(uv[:, 1] - c[1], uv[:, 0] - c[0]))
     if len(order) > n_max:
         order = order[np.linspace(0, len(order), int(n_max), endpoint=False).astype(int)]
     return uv[order], weights[order]

@@ -30,13 +30,15 @@ def _refine(points, normal, offset, threshold):
     -------
     normal : ndarray, shape (3,)
     offset : float
-    inl : ndarray, shape (n,), bool
+    n_inl : int
         Inliers among all points.
     r : ndarray, shape (n,)
         Signed distances of all points.
     sub_inl_r : ndarray
         Signed distances of the subset's inliers (for the noise estimate).
     """
+    from perception._points_jit import rows_within
+
     step = max(1, int(np.ceil(len(points) / _REFINE_POINTS)))
     sub = points[::step]
     prev = None
@@ -47,13 +49,14 @@ def _refine(points, normal, offset, threshold):
         prev = inl
         normal, offset = _tls(sub.take(np.flatnonzero(inl), axis=0), normal)
     r = points @ normal + offset
-    inl = np.abs(r) < threshold
-    if inl.sum() >= 3:
-        normal, offset = _tls(points.take(np.flatnonzero(inl), axis=0), normal)
+    q = rows_within(points, r, threshold)
+    n_inl = len(q)
+    if n_inl >= 3:
+        normal, offset = _tls(q, normal)
         r = points @ normal + offset
-        inl = np.abs(r) < threshold
+        n_inl = int(np.count_nonzero(np.abs(r) < threshold))
     r_sub = r[::step]
-    return normal, offset, inl, r, r_sub[np.abs(r_sub) < threshold]
+    return normal, offset, n_inl, r, r_sub[np.abs(r_sub) < threshold]
 
 
 def _tls(q, normal):
@@ -135,16 +138,12 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         # A horizontal board puts a sharp peak in the histogram of heights along ``up``; RANSAC
         # then runs on the points near the highest peak, where the inlier ratio is high (on a
         # cluttered shelf the board can be a fifth of the image, walls and sides the rest).
-        z = points @ up
-        z_lo = float(z.min())
-        if float(z.max()) - z_lo > 0.01:
-            # 5 mm bins from the lowest point (bincount: np.histogram sorts the data).
-            hist = np.bincount(((z - z_lo) / 0.005).astype(np.int64))
-            k = int(np.argmax(hist))
-            z0 = z_lo + 0.005 * (k + 0.5)
-            near = np.flatnonzero(np.abs(z - z0) < 0.02)
-            if near.size >= 50:
-                pool = near
+        from perception._points_jit import height_peak_pool
+
+        # 5 mm bins from the lowest point; the points within 2 cm of the fullest bin's centre.
+        near = height_peak_pool(points @ up, 0.005, 0.02)
+        if near.size >= 50:
+            pool = near
     n_pool = n if pool is None else len(pool)
     # Without replacement by a partial shuffle of the pool's positions only when the pool is
     # small; otherwise a few repeated points among thousands change nothing for RANSAC (and
@@ -177,7 +176,7 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         remaining[idx[inliers]] = False
     else:
         return None
-    normal, offset, inl, r, r_in = _refine(points, normal, offset, params.plane_threshold)
+    normal, offset, n_inl, _r, r_in = _refine(points, normal, offset, params.plane_threshold)
     # Robust noise level of the shelf points (MAD, on the refinement subset), used for the
     # object-height threshold.
     sigma = float(1.4826 * np.median(np.abs(r_in - np.median(r_in)))) if r_in.size else 0.0
@@ -193,7 +192,7 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         origin=origin,
         e1=e1,
         e2=e2,
-        n_inliers=int(inl.sum()),
+        n_inliers=int(n_inl),
         noise_sigma=sigma,
         tilt_deg=tilt,
     )

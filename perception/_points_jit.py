@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["backproject", "neighbour_means", "above_in_roi"]
+__all__ = ["backproject", "neighbour_means", "above_in_roi", "height_peak_pool", "rows_within"]
 
 
 @numba.njit(cache=True)
@@ -124,4 +124,54 @@ def above_in_roi(points, heights, lo, hi, x0, y0, x1, y1, use_roi):
             if not (x >= x0 and x <= x1 and y >= y0 and y <= y1):
                 continue
         out[i] = True
+    return out
+
+
+@numba.njit(cache=True)
+def height_peak_pool(z, bin_width, half_window):
+    """Indices of the values within ``half_window`` of the centre of the fullest bin of a
+    histogram of ``z`` (bins of ``bin_width`` from ``z.min()``); empty when ``z`` spans
+    less than 1 cm. As ``np.bincount(((z - lo) / w).astype(int64))``, ``argmax`` and
+    ``flatnonzero(abs(z - z0) < half_window)``, without the temporaries."""
+    n = z.shape[0]
+    lo = np.inf
+    hi = -np.inf
+    for i in range(n):
+        lo = min(lo, z[i])
+        hi = max(hi, z[i])
+    if n == 0 or not hi - lo > 0.01:
+        return np.empty(0, np.int64)
+    counts = np.zeros(np.int64((hi - lo) / bin_width) + 1, np.int64)
+    for i in range(n):
+        counts[np.int64((z[i] - lo) / bin_width)] += 1
+    k = np.argmax(counts)
+    z0 = lo + bin_width * (k + 0.5)
+    m = 0
+    for i in range(n):
+        if abs(z[i] - z0) < half_window:
+            m += 1
+    out = np.empty(m, np.int64)
+    m = 0
+    for i in range(n):
+        if abs(z[i] - z0) < half_window:
+            out[m] = i
+            m += 1
+    return out
+
+
+@numba.njit(cache=True)
+def rows_within(points, r, threshold):
+    """The rows of ``points`` with ``|r| < threshold``, in order (``points[abs(r) < t]``)."""
+    n = r.shape[0]
+    m = 0
+    for i in range(n):
+        if abs(r[i]) < threshold:
+            m += 1
+    out = np.empty((m, points.shape[1]))
+    m = 0
+    for i in range(n):
+        if abs(r[i]) < threshold:
+            for k in range(points.shape[1]):
+                out[m, k] = points[i, k]
+            m += 1
     return out

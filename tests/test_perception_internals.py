@@ -359,3 +359,22 @@ def test_compiled_object_point_selection_equals_masks():
     ref &= (pts[:, 0] >= -0.2) & (pts[:, 0] <= 0.3) & (pts[:, 1] >= -0.1) & (pts[:, 1] <= 0.25)
     got = above_in_roi(pts, hts, 0.004, 0.35, -0.2, -0.1, 0.3, 0.25, True)
     np.testing.assert_array_equal(got, ref)
+
+
+def test_compiled_plane_pool_and_inlier_rows_equal_array_expressions():
+    """The shelf-plane helpers give what the histogram / mask expressions gave: the pool of
+    points near the fullest height bin, and the rows within the plane threshold."""
+    from perception._points_jit import height_peak_pool, rows_within
+
+    rng = np.random.default_rng(2)
+    for spread in (0.3, 0.05):
+        z = np.concatenate([rng.normal(0.12, 0.002, 3000), rng.uniform(0, spread, 2000)])
+        z_lo = float(z.min())
+        hist = np.bincount(((z - z_lo) / 0.005).astype(np.int64))
+        z0 = z_lo + 0.005 * (int(np.argmax(hist)) + 0.5)
+        ref = np.flatnonzero(np.abs(z - z0) < 0.02)
+        np.testing.assert_array_equal(height_peak_pool(z, 0.005, 0.02), ref)
+    assert height_peak_pool(np.full(100, 0.3), 0.005, 0.02).size == 0  # spans < 1 cm
+    pts = rng.normal(size=(4000, 3))
+    r = rng.normal(0, 0.01, 4000)
+    np.testing.assert_array_equal(rows_within(pts, r, 0.004), pts[np.abs(r) < 0.004])
