@@ -49,16 +49,17 @@ def validate_inputs(depth, intrinsics, camera_pose):
         np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)
     ):
         raise ValidationError("depth", str(d.dtype), "expected a real-valued image (metres)")
-    d = d.astype(np.float32, copy=True)
-    # NaN compares false: ``d < 0`` finds the negative values and -inf in one pass.
-    negative = d < 0
-    if negative.any():
-        bad = float(d[negative].min())
-        raise ValidationError("depth", bad, "negative depth; use NaN or 0 for missing pixels")
-    ok = (d > 0) & (d < np.inf)
-    if not ok.any():
+    from perception._points_jit import mark_missing
+
+    d = np.ascontiguousarray(d.astype(np.float32, copy=True))
+    # NaN compares false: ``d < 0`` finds the negative values and -inf.
+    n_ok, neg = mark_missing(d)
+    if neg < 0:
+        raise ValidationError(
+            "depth", float(neg), "negative depth; use NaN or 0 for missing pixels"
+        )
+    if n_ok == 0:
         raise ValidationError("depth", "all missing", "no valid depth pixel (all NaN/0/inf)")
-    d[~ok] = np.nan
     K = np.asarray(intrinsics, dtype=float)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise ValidationError("intrinsics", K.shape, "expected a finite 3x3 matrix")

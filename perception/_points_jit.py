@@ -12,7 +12,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["backproject", "neighbour_means", "above_in_roi", "height_peak_pool", "rows_within"]
+__all__ = [
+    "backproject",
+    "neighbour_means",
+    "above_in_roi",
+    "height_peak_pool",
+    "rows_within",
+    "mark_missing",
+]
 
 
 @numba.njit(cache=True)
@@ -175,3 +182,24 @@ def rows_within(points, r, threshold):
                 out[m, k] = points[i, k]
             m += 1
     return out
+
+
+@numba.njit(cache=True)
+def mark_missing(d):
+    """Set the missing pixels of a float32 depth image (NaN, 0, +inf) to NaN, in place.
+
+    Returns the number of valid pixels (``0 < d < inf``) and the smallest negative value
+    (``d < 0``, -inf included; 0.0 when there is none), in one pass instead of six.
+    """
+    flat = d.ravel()
+    n_ok = 0
+    neg = np.float32(0.0)
+    for i in range(flat.shape[0]):
+        v = flat[i]
+        if v < 0:
+            neg = min(neg, v)
+        elif v > 0 and v < np.inf:
+            n_ok += 1
+            continue
+        flat[i] = np.nan
+    return n_ok, neg

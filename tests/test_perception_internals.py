@@ -378,3 +378,27 @@ def test_compiled_plane_pool_and_inlier_rows_equal_array_expressions():
     pts = rng.normal(size=(4000, 3))
     r = rng.normal(0, 0.01, 4000)
     np.testing.assert_array_equal(rows_within(pts, r, 0.004), pts[np.abs(r) < 0.004])
+
+
+def test_compiled_missing_pixel_marking_equals_masks():
+    """Missing pixels (NaN, 0, +inf) become NaN; a negative value (or -inf) is reported as
+    the smallest one, as the mask expressions did."""
+    from perception._points import validate_inputs
+    from retrieval.errors import ValidationError
+
+    rng = np.random.default_rng(6)
+    d = rng.uniform(0.3, 1.5, (40, 50)).astype(np.float32)
+    d[rng.random(d.shape) < 0.1] = 0.0
+    d[rng.random(d.shape) < 0.1] = np.nan
+    d[rng.random(d.shape) < 0.05] = np.inf
+    K = np.array([[100.0, 0, 25], [0, 100.0, 20], [0, 0, 1]])
+    got = validate_inputs(d, K, np.eye(4))[0]
+    ok = (d > 0) & (d < np.inf)
+    np.testing.assert_array_equal(np.isnan(got), ~ok)
+    np.testing.assert_array_equal(got[ok], d[ok])
+    for bad in (-0.25, -np.inf):
+        e = d.copy()
+        e[3, 4], e[7, 8] = -0.125, bad
+        with pytest.raises(ValidationError) as info:
+            validate_inputs(e, K, np.eye(4))
+        assert info.value.field == "depth" and info.value.value == min(bad, -0.125)
