@@ -31,21 +31,16 @@ def _find(parent, x):
 @numba.njit(cache=True, inline="always")
 def _neighbours(c, h, w, pos, out):
     """Reaching cells (indices into the cell list) among the 8 neighbours of flat cell ``c``,
-    in raster order, into ``out``; returns how many."""
-    r0, c0 = c // w, c % w
+    in raster order, into ``out``; returns how many. ``pos`` is over the map padded by one
+    cell on every side (-1 there), so no neighbour needs a bounds test."""
+    wp = w + 2
+    base = (c // w + 1) * wp + (c % w + 1)
     k = 0
-    for dr in range(-1, 2):
-        rr = r0 + dr
-        if rr < 0 or rr >= h:
-            continue
-        for dc in range(-1, 2):
-            cc = c0 + dc
-            if (dr == 0 and dc == 0) or cc < 0 or cc >= w:
-                continue
-            nb = pos[rr * w + cc]
-            if nb >= 0:
-                out[k] = nb
-                k += 1
+    for d in (-wp - 1, -wp, -wp + 1, -1, 1, wp - 1, wp, wp + 1):
+        nb = pos[base + d]
+        if nb >= 0:
+            out[k] = nb
+            k += 1
     return k
 
 
@@ -89,13 +84,13 @@ def _tree_kernel(dt, levels, ratio):
     ends = np.cumsum(counts)
     m = ends[n_lev]
     cells = np.empty(m, np.int32)
-    pos = np.full(n, -1, np.int32)
+    pos = np.full((h + 2) * (w + 2), -1, np.int32)  # padded (see _neighbours)
     fill = ends[:n_lev].copy()
     for f in range(n):  # raster order within each level
         if lev_f[f] >= 0:
             j = fill[lev_f[f]]
             cells[j] = f
-            pos[f] = j
+            pos[(f // w + 1) * (w + 2) + f % w + 1] = j
             fill[lev_f[f]] += 1
     lev = np.empty(m, np.int16)
     for j in range(m):
