@@ -5,8 +5,9 @@ Targets (issue 3): 2D full plan <= 10 ms, 3D <= 30 ms. The table names the slowe
 
 ``--baseline DIR`` also times a copy of the package (``DIR/retrieval``, e.g. the code before a
 change copied to /tmp) in the same run: per scene, a subprocess importing it from ``DIR`` and one
-importing the working tree alternate, and the table gives both medians and their ratio (on a
-shared, busy machine only such same-run ratios are comparable).
+importing the working tree alternate (``--rounds N`` times, the order flipping every round), and
+the table gives both medians over all their repeats and their ratio (on a shared, busy machine
+only such same-run ratios are comparable).
 """
 
 from __future__ import annotations
@@ -35,22 +36,25 @@ def _measure(names, repeats):
             for k, v in p.timing_s.items():
                 if k not in ("total", "build_total"):
                     stages.setdefault(k, []).append(v)
-        med = {k: statistics.median(v) * 1e3 for k, v in stages.items()}
-        slow = max(med, key=med.get)
-        no_val = statistics.median(totals) * 1e3 - med.get("validate", 0.0)
-        rows.append(
-            {
-                "name": name,
-                "dim": scn.dim,
-                "status": status,
-                "total": statistics.median(totals) * 1e3,
-                "cpu": statistics.median(cpus) * 1e3,
-                "no_val": no_val,
-                "slow": slow,
-                "stages": med,
-            }
-        )
+        rows.append(_summary(name, scn.dim, status, totals, cpus, stages))
     return rows
+
+
+def _summary(name, dim, status, totals, cpus, stages):
+    """Medians (ms) of raw per-run seconds: totals, CPU times and every stage."""
+    med = {k: statistics.median(v) * 1e3 for k, v in stages.items()}
+    slow = max(med, key=med.get)
+    return {
+        "name": name,
+        "dim": dim,
+        "status": status,
+        "total": statistics.median(totals) * 1e3,
+        "cpu": statistics.median(cpus) * 1e3,
+        "no_val": statistics.median(totals) * 1e3 - med.get("validate", 0.0),
+        "slow": slow,
+        "stages": med,
+        "raw": {"totals": totals, "cpus": cpus, "stages": stages},
+    }
 
 
 def _subprocess_rows(name, repeats, src):
@@ -72,20 +76,28 @@ def _subprocess_rows(name, repeats, src):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def _compare(names, repeats, baseline):
+def _compare(names, repeats, baseline, rounds=1):
     import os
 
-    print(f"baseline {baseline} vs working tree, {repeats} repeats, alternating per scene")
+    print(
+        f"baseline {baseline} vs working tree, {repeats} repeats x {rounds} rounds, "
+        "alternating per scene (the order flips every round)"
+    )
     print(
         f"{'scene':18s} {'base ms':>8s} {'new ms':>8s} {'ratio':>6s} {'base cpu':>9s}"
         f" {'new cpu':>8s} {'ratio':>6s} {'load':>5s}  new slowest stage"
     )
+    src = {"base": os.path.abspath(baseline), "new": None}
     for name in names:
         load = os.getloadavg()[0]
-        (b,) = _subprocess_rows(name, repeats, os.path.abspath(baseline))
-        (n,) = _subprocess_rows(name, repeats, None)
-        if b["package"] == n["package"]:
+        runs = {"base": [], "new": []}
+        for r in range(rounds):
+            for tag in ("base", "new") if r % 2 == 0 else ("new", "base"):
+                (row,) = _subprocess_rows(name, repeats, src[tag])
+                runs[tag].append(row)
+        if runs["base"][0]["package"] == runs["new"][0]["package"]:
             raise SystemExit(f"--baseline {baseline}: the same package was imported twice")
+        b, n = (_merge_rows(runs[t]) for t in ("base", "new"))
         print(
             f"{name:18s} {b['total']:8.1f} {n['total']:8.1f} {n['total'] / b['total']:6.2f}"
             f" {b['cpu']:9.1f} {n['cpu']:8.1f} {n['cpu'] / b['cpu']:6.2f} {load:5.1f}"
@@ -101,16 +113,28 @@ def _compare(names, repeats, baseline):
         )
 
 
+def _merge_rows(rows):
+    """One summary over the runs of several rounds (medians over all their repeats)."""
+    totals = [t for r in rows for t in r["raw"]["totals"]]
+    cpus = [c for r in rows for c in r["raw"]["cpus"]]
+    stages = {}
+    for r in rows:
+        for k, v in r["raw"]["stages"].items():
+            stages.setdefault(k, []).extend(v)
+    return _summary(rows[0]["name"], rows[0]["dim"], rows[0]["status"], totals, cpus, stages)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--scenes", default=",".join(BUILTIN_SCENARIOS))
     ap.add_argument("--baseline", metavar="DIR", help="directory holding a baseline retrieval/")
+    ap.add_argument("--rounds", type=int, default=1, help="with --baseline: alternations per scene")
     ap.add_argument("--emit-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     names = args.scenes.split(",")
     if args.baseline:
-        _compare(names, args.repeats, args.baseline)
+        _compare(names, args.repeats, args.baseline, args.rounds)
         return
     rows = _measure(names, args.repeats)
     if args.emit_json:

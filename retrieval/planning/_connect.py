@@ -9,10 +9,27 @@ from __future__ import annotations
 import numpy as np
 
 from retrieval.geometry import SQArray, distances
+from retrieval.planning._diagram import _support_bracket
 from retrieval.planning._graph import segment_clearance
 
 _N_CONNECT = 24  # nearest roadmap nodes tried for each of start and goal
 _KEEP_CONNECT = 4  # accepted links kept per endpoint
+
+
+def _separated(A, B, above, iters=4):
+    """True if every pair ``(A[i], B[i])`` is certified farther apart than ``above[i]``.
+
+    A few support iterations (``_support_bracket``: the slab between the two support
+    points along a direction is a certified lower bound on the distance), padded by
+    ``1e-9`` of the pair's size for round-off; a cheap sufficient test before the exact
+    distance, which decides whenever this does not.
+    """
+    S = SQArray.concat(A, B)
+    n = len(A)
+    pairs = np.stack([np.arange(n), n + np.arange(n)], 1)
+    lb = _support_bracket(S, pairs, iters=iters)[0]
+    size = np.maximum(A.size, B.size) + np.linalg.norm(A.center - B.center, axis=1)
+    return bool(np.all(lb > np.asarray(above) + 1e-9 * size))
 
 
 class _ConnectMixin:
@@ -64,10 +81,16 @@ class _ConnectMixin:
             pts = SQArray.points(np.tile(gp, (len(pt_near), 1)))
             if pb:
                 pts = SQArray.concat(SQArray.from_shapes(pb), pts)
-            res = distances(A, pts)
             nb = len(pa)
-            hit = res.overlap[:nb] | (res.distance[:nb] <= 0)
-            pt_dist = res.distance[nb:]
+            if _separated(A, pts, np.r_[np.zeros(nb), np.full(len(pt_near), inner)]):
+                # Every pair provably farther apart than its threshold: the exact query
+                # would decide the same (no overlap, goal position not too close).
+                hit = np.zeros(nb, bool)
+                pt_dist = np.full(len(pt_near), np.inf)
+            else:
+                res = distances(A, pts)
+                hit = res.overlap[:nb] | (res.distance[:nb] <= 0)
+                pt_dist = res.distance[nb:]
         if pa:
             for tag in ("start", "goal"):
                 if any(h and t == tag for h, t in zip(hit, tags, strict=True)):
@@ -97,54 +120,87 @@ class _ConnectMixin:
             Clearance of the straight link to ``other`` when it is free (None when not
             asked for with ``direct``).
         """
+        (links,), d = self._links_many(G, [p], other if direct else None, clear_min, edges)
+        return links, d
+
+    def _links_many(self, G, points, other, clear_min, edges=True):
+        """:meth:`_links` of several endpoints (and the link ``points[0] -> other`` unless
+        ``other`` is None), their first chunks and that link in one clearance batch: each
+        segment's clearance does not depend on the others in its batch, and one batch costs
+        much less than several on these small sizes. Returns ``(list of links, direct)``."""
+        cands = [self._link_candidates(G, p, edges) for p in points]
+        A, B, spans = [], [], []
+        for p, (T, _, rank) in zip(points, cands, strict=True):
+            chunk = rank[: 2 * _KEEP_CONNECT]
+            A.append(np.repeat(p[None], len(chunk), 0))
+            B.append(T[chunk])
+            spans.append(chunk)
+        if other is not None:
+            A.append(points[0][None])
+            B.append(np.asarray(other, float)[None])
+        d = len(points[0])
+        c, where, _ = segment_clearance(
+            self.field, np.vstack(A).reshape(-1, d), np.vstack(B).reshape(-1, d), self.step
+        )
+        out_all, at = [], 0
+        for p, (T, attach, rank), chunk in zip(points, cands, spans, strict=True):
+            out = []
+            res = (c[at : at + len(chunk)], where[at : at + len(chunk)])
+            at += len(chunk)
+            lo = len(chunk)
+            while True:
+                for i, ci, wi in zip(chunk, *res, strict=True):
+                    if ci > clear_min and len(out) < _KEEP_CONNECT:
+                        out.append((T[i], attach[i], float(ci), wi))
+                if not (lo < len(rank) and len(out) < _KEEP_CONNECT):
+                    break
+                # Links are taken nearest first: the next chunk only when too few were
+                # accepted (the accepted links are those of checking all at once; the far
+                # ones are the long, expensive ones).
+                chunk = rank[lo : lo + max(2 * _KEEP_CONNECT, lo)]
+                lo += len(chunk)
+                res = segment_clearance(
+                    self.field, np.repeat(p[None], len(chunk), 0), T[chunk], self.step
+                )[:2]
+            out_all.append(out)
+        direct = None
+        if other is not None and c[-1] > clear_min:
+            direct = float(c[-1])
+        return out_all, direct
+
+    def _link_candidates(self, G, p, edges):
+        """Link targets of ``p`` (nearest nodes, edge projections), their attachments and
+        their order by distance; ``(zeros, [], empty)`` without candidates."""
         if G is self.G_free:
             cand = self._free_nodes
         else:
             deg = np.array([G.degree(n) > 0 for n in range(len(self.nodes))], bool)
             cand = np.nonzero(deg)[0]
-        out = []
-        if cand.size:
-            d = np.linalg.norm(self.nodes[cand] - p, axis=1)
-            order = cand[np.argsort(d)[:_N_CONNECT]]
-            targets = [self.nodes[n] for n in order]
-            attach = [("node", int(n)) for n in order]
-            if edges:
-                seen = set()
-                for n in order[:8]:
-                    for m in G.neighbors(int(n)):
-                        if not isinstance(m, (int, np.integer)):
-                            continue
-                        key = (min(int(n), int(m)), max(int(n), int(m)))
-                        if key in seen:
-                            continue
-                        seen.add(key)
-                        a, b = self.nodes[key[0]], self.nodes[key[1]]
-                        ab = b - a
-                        t = float(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-300))
-                        if 0.02 < t < 0.98:
-                            targets.append(a + t * ab)
-                            attach.append(("edge", key[0], key[1]))
-            T = np.array(targets)
-            dist = np.linalg.norm(T - p, axis=1)
-            rank = np.argsort(dist, kind="stable")
-            # Links are taken nearest first: check them in chunks in that order and stop once
-            # enough are accepted (each link's clearance does not depend on the others, so
-            # the accepted links are those of checking all at once; the far ones are the
-            # long, expensive ones).
-            lo = 0
-            while lo < len(rank) and len(out) < _KEEP_CONNECT:
-                chunk = rank[lo : lo + max(2 * _KEEP_CONNECT, lo)]
-                lo += len(chunk)
-                c, where, _ = segment_clearance(
-                    self.field, np.repeat(p[None], len(chunk), 0), T[chunk], self.step
-                )
-                for i, ci, wi in zip(chunk, c, where, strict=True):
-                    if ci > clear_min and len(out) < _KEEP_CONNECT:
-                        out.append((T[i], attach[i], float(ci), wi))
-        if not direct:
-            return out, None
-        c, _, _ = segment_clearance(self.field, p[None], other[None], self.step)
-        return out, (float(c[0]) if c[0] > clear_min else None)
+        if not cand.size:
+            return np.zeros((0, len(p))), [], np.zeros(0, int)
+        d = np.linalg.norm(self.nodes[cand] - p, axis=1)
+        order = cand[np.argsort(d)[:_N_CONNECT]]
+        targets = [self.nodes[n] for n in order]
+        attach = [("node", int(n)) for n in order]
+        if edges:
+            seen = set()
+            for n in order[:8]:
+                for m in G.neighbors(int(n)):
+                    if not isinstance(m, (int, np.integer)):
+                        continue
+                    key = (min(int(n), int(m)), max(int(n), int(m)))
+                    if key in seen:
+                        continue
+                    seen.add(key)
+                    a, b = self.nodes[key[0]], self.nodes[key[1]]
+                    ab = b - a
+                    t = float(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-300))
+                    if 0.02 < t < 0.98:
+                        targets.append(a + t * ab)
+                        attach.append(("edge", key[0], key[1]))
+        T = np.array(targets)
+        dist = np.linalg.norm(T - p, axis=1)
+        return T, attach, np.argsort(dist, kind="stable")
 
     def _attach(self, H, tag, p, links, pos):
         """Add the links of endpoint ``tag`` at ``p`` to the graph ``H`` (new nodes in ``pos``)."""

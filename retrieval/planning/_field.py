@@ -20,11 +20,14 @@ from scipy.spatial import cKDTree
 
 from retrieval.geometry import SQArray, gauge_local
 from retrieval.geometry._superquadric import sample_boundaries
+from retrieval.planning._prefilter import body_samples_near, points_near
+from retrieval.planning._voxels import _VoxelIndex
 
 __all__ = ["ClearanceField"]
 
 _K = 3
 _VOXELS_FROM = 20000  # points x obstacles of a query batch
+_COLUMNS_FROM = 200  # points with candidates: column-wise estimate from here on
 
 
 def _n_samples(shape, spacing):
@@ -36,134 +39,6 @@ def _n_samples(shape, spacing):
     area = 4 * np.pi * ((ax[0] * ax[1]) ** 1.6 + (ax[0] * ax[2]) ** 1.6 + (ax[1] * ax[2]) ** 1.6)
     area = (area / 3) ** (1 / 1.6) * 1.5
     return int(np.clip(np.ceil(area / spacing**2), 200, 6000))
-
-
-class _VoxelIndex:
-    """Conservative voxel look-ups that let :meth:`ClearanceField.core_distance` skip work.
-
-    Most query points (roadmap edge samples) have no boundary sample within the cap, yet a
-    KD-tree query costs about as much for them as for the others; and the bounding-sphere test
-    of every point against every obstacle is a dense (points x obstacles) pass. A grid of
-    voxels of size ``s`` over the samples (dilated by the cap) and the bounding spheres answers
-    both conservatively: a point whose voxel is ``far`` has no sample closer than ``cap``
-    (the voxel and every occupied one differ by more than ``cap / s`` voxels in a coordinate),
-    and the obstacles listed for a voxel include every bounding sphere that meets it. Exact
-    tests follow on what remains, so results are the same as without the index.
-    """
-
-    MAX_VOXELS = 1 << 18
-    MAX_SPHERE_ENTRIES = 1 << 21
-
-    def __init__(self, points, centres, radii, cap):
-        d = points.shape[1]
-        finite = bool(np.isfinite(cap)) and cap > 0
-        lo = (centres - radii[:, None]).min(axis=0)
-        hi = (centres + radii[:, None]).max(axis=0)
-        if finite:
-            lo = np.minimum(lo, points.min(axis=0) - cap)
-            hi = np.maximum(hi, points.max(axis=0) + cap)
-        # A margin for round-off: nothing near the box edges may fall outside the grid.
-        pad = 1e-6 * float((hi - lo).max()) + 1e-12
-        lo, hi = lo - pad, hi + pad
-        ext = float((hi - lo).max())
-        # A few voxels per boundary sample: a finer grid costs more to build than it saves.
-        nvox = min(self.MAX_VOXELS, max(4096, 8 * len(points)))
-        s = max(ext / nvox ** (1.0 / d), 1e-12)
-        if finite:
-            # Just above cap / j: the dilation below then reaches j voxels, cap + 1e-6 cap.
-            s = max(s, cap * (1.0 + 1e-6) / max(1, int(round(cap / s))))
-        self.lo, self.s = lo, s
-        self.shape = (np.floor((hi - lo) / s).astype(int) + 1).clip(1)
-        self.finite_cap = cap if finite else None
-        self.occ = None
-        self._near = {}
-        if finite:
-            self.occ = np.zeros(self.shape, bool)
-            idx, _ = self._index(points)
-            self.occ[tuple(idx.T)] = True
-        # Voxels of each bounding sphere's box, as (voxel, obstacle) lists sorted by voxel.
-        a, _ = self._index(centres - radii[:, None], clip=True)
-        b, _ = self._index(centres + radii[:, None], clip=True)
-        dims = b - a + 1
-        size = np.prod(dims, axis=1)
-        # Many large spheres: the dense test is as cheap (then ``sphere_pairs`` is unavailable).
-        self.sph_obs = self.sph_start = None
-        if size.sum() <= self.MAX_SPHERE_ENTRIES:
-            self._sphere_lists(a, dims, size)
-
-    def _sphere_lists(self, a, dims, size):
-        d = len(dims[0])
-        obs = np.repeat(np.arange(len(a)), size)
-        rest = np.arange(int(size.sum())) - np.repeat(np.cumsum(size) - size, size)
-        cell = np.empty((len(obs), d), int)
-        for k in range(d - 1, -1, -1):
-            dk = dims[obs, k]
-            cell[:, k] = a[obs, k] + rest % dk
-            rest //= dk
-        vox = np.ravel_multi_index(tuple(cell.T), self.shape)
-        order = np.argsort(vox, kind="stable")  # obstacles stay ascending within a voxel
-        self.sph_obs = obs[order]
-        counts = np.bincount(vox, minlength=int(np.prod(self.shape)))
-        self.sph_start = np.concatenate([[0], np.cumsum(counts)])
-
-    def _index(self, q, clip=False):
-        idx = np.floor((q - self.lo) / self.s).astype(int)
-        inside = np.all((idx >= 0) & (idx < self.shape), axis=1)
-        if clip:
-            idx = np.clip(idx, 0, self.shape - 1)
-        return idx, inside
-
-    def flat(self, q):
-        """Flat voxel index of each point (-1 outside the grid)."""
-        idx, inside = self._index(q)
-        out = np.full(len(q), -1)
-        if inside.any():
-            out[inside] = np.ravel_multi_index(tuple(idx[inside].T), self.shape)
-        return out
-
-    def _near_mask(self, cap):
-        # Cube dilation: a voxel more than ``reach`` voxels from every occupied one in some
-        # coordinate is more than ``reach * s > cap`` from every sample (1e-9: round-off).
-        reach = int(np.floor(cap / self.s * (1.0 + 1e-9))) + 1
-        if reach not in self._near:
-            if len(self._near) > 8:
-                self._near.clear()
-            near = self.occ
-            for ax in range(near.ndim):
-                near = _dilate_axis(near, reach, ax)
-            self._near[reach] = near.ravel()
-        return self._near[reach]
-
-    def may_be_near(self, flat, cap):
-        """Points that may have a boundary sample closer than ``cap`` (all when unknown)."""
-        if self.occ is None or not np.isfinite(cap):
-            return np.ones(len(flat), bool)
-        near = self._near_mask(cap)[np.maximum(flat, 0)]
-        # Outside the grid nothing is within the grid's own cap of a sample.
-        return np.where(flat >= 0, near, not cap <= self.finite_cap)
-
-    def sphere_pairs(self, flat):
-        """``(point, obstacle)`` candidate pairs, sorted by point then obstacle."""
-        ok = flat >= 0
-        f = np.where(ok, flat, 0)
-        a = self.sph_start[f]
-        cnt = np.where(ok, self.sph_start[f + 1] - a, 0)
-        ip = np.repeat(np.arange(len(flat)), cnt)
-        first = np.cumsum(cnt) - cnt
-        io = self.sph_obs[np.arange(int(cnt.sum())) - np.repeat(first - a, cnt)]
-        return ip, io
-
-
-def _dilate_axis(mask, reach, axis):
-    """Boolean dilation of ``mask`` by ``reach`` cells both ways along ``axis``."""
-    n = mask.shape[axis]
-    c = np.cumsum(mask, axis=axis, dtype=np.int32)
-    zero = np.zeros_like(np.take(c, [0], axis=axis))
-    c = np.concatenate([zero, c], axis=axis)
-    i = np.arange(n)
-    hi = np.take(c, np.minimum(i + reach + 1, n), axis=axis)
-    lo = np.take(c, np.maximum(i - reach, 0), axis=axis)
-    return hi > lo
 
 
 class ClearanceField:
@@ -251,11 +126,22 @@ class ClearanceField:
         k = min(_K, len(self.points))
         cap = self.cap if cap is None else cap
         bound = cap if probe is None else max(cap, probe)
+        mask = np.ones(n, bool) if known_far is None else ~np.asarray(known_far, bool)
         # The voxel index pays off on large batches only (its look-ups cost a few calls).
-        vox = self._voxels.flat(q) if n * self.m >= _VOXELS_FROM else None
-        mask = np.ones(n, bool) if vox is None else self._voxels.may_be_near(vox, bound)
-        if known_far is not None:
-            mask &= ~np.asarray(known_far, bool)
+        vox = None
+        if full_inside and n * self.m >= _VOXELS_FROM:
+            vox = self._voxels.flat(q)
+            mask &= self._voxels.may_be_near(vox, bound)
+            ask = np.flatnonzero(mask)
+            if np.isfinite(bound) and ask.size * self.m >= _VOXELS_FROM:
+                # Sharper than the voxels: spheres, boxes and supporting planes per obstacle.
+                mask[ask] = points_near(self, q[ask], bound, vox[ask])
+        elif not full_inside and known_far is None:
+            # Only the sample query needs the voxels here: look up the points still asked
+            # (body samples come with the sharper box and plane tests done: no voxels then).
+            sub = np.flatnonzero(mask)
+            if sub.size * self.m >= _VOXELS_FROM:
+                mask[sub] = self._voxels.may_be_near(self._voxels.flat(q[sub]), bound)
         if mask.all():
             e, j = self.tree.query(q, k=k, distance_upper_bound=bound)
             e, j = e.reshape(n, k), j.reshape(n, k)
@@ -280,27 +166,11 @@ class ClearanceField:
         rows = np.flatnonzero(j[:, 0] < len(self.points))
         ip = io = np.zeros(0, int)
         if rows.size:
-            qr, e, j = q[rows], e[rows], j[rows]
-            nr = len(rows)
-            far = j >= len(self.points)
-            j = np.where(far, 0, j)
-            t = np.einsum("nkd,nkd->nk", qr[:, None] - self.points[j], self.normals_[j])
-            t = np.where(far, np.inf, t)
-            est = np.clip(t, 0.0, e)
-            ob = np.where(far, -1, self.ids[j])
-            same = ob[:, :, None] == ob[:, None, :]
-            best = np.where(same, est[:, None, :], -np.inf).max(axis=2)
-            kk = np.argmin(best, axis=1)
-            dist[rows] = best[np.arange(nr), kk]
-            nearest[rows] = ob[np.arange(nr), kk]
+            res = self._sample_estimate(q[rows], e[rows], j[rows], behind=not full_inside)
+            dist[rows], nearest[rows], neg = res
             if not full_inside:
-                # Insideness: a point inside a convex obstacle lies behind the tangent plane of
-                # every boundary sample of it, so only candidates with t < 0 need the (exact)
-                # gauge test, once per (point, obstacle).
-                neg = t < 0
-                dup = np.any(np.tril(same, -1) & neg[:, None, :], axis=2)
-                ip_, kk_ = np.nonzero(neg & ~dup)
-                ip, io = rows[ip_], ob[ip_, kk_]
+                ip_, kk_ = np.nonzero(neg)
+                ip, io = rows[ip_], self.ids[j[rows][ip_, kk_]]
         if full_inside:
             # A point deep inside one obstacle may have another's boundary nearest (or none
             # within the cap): gauge-test every obstacle whose bounding sphere holds it.
@@ -334,6 +204,80 @@ class ClearanceField:
         if probe is not None:
             return dist, nearest, sample_dist
         return dist, nearest
+
+    def _sample_estimate(self, q, e, j, behind=True):
+        """Distance estimate of points from their nearest boundary samples (see the module).
+
+        ``e``, ``j`` (n, k): the tree's neighbour distances and indices (``len(points)``: none
+        within the bound), at least one per point. Per obstacle among the candidates, the
+        largest clipped tangent-plane bound; the estimate is the smallest of those (the first
+        candidate's obstacle on ties). Column by column: the (n, k, k) same-obstacle arrays
+        cost more than the tree query on large batches.
+
+        Returns
+        -------
+        dist : ndarray, shape (n,)
+        nearest : ndarray, shape (n,) int
+        first_behind : ndarray, shape (n, k) bool, or None without ``behind``
+            Candidates behind their tangent plane (``t < 0``) that are the first such of their
+            obstacle: one gauge test per (point, obstacle) decides insideness.
+        """
+        k = e.shape[1]
+        N = len(self.points)
+        if len(q) < _COLUMNS_FROM:
+            return self._sample_estimate_small(q, e, j, behind)
+        est, ob, neg = [], [], []
+        for c in range(k):
+            jc = j[:, c]
+            far = jc >= N
+            jc = np.where(far, 0, jc)
+            # The same einsum kernel as over (n, k, d): identical round-off.
+            t = np.einsum("nd,nd->n", q - self.points[jc], self.normals_[jc])
+            t = np.where(far, np.inf, t)
+            est.append(np.clip(t, 0.0, e[:, c]))
+            ob.append(np.where(far, -1, self.ids[jc]))
+            neg.append(t < 0)
+        dist = nearest = None
+        first = []
+        for a in range(k):
+            best = est[a]
+            dup = np.zeros(len(q), bool) if behind else None
+            for b in range(k):
+                if b != a:
+                    same = ob[b] == ob[a]
+                    best = np.where(same, np.maximum(best, est[b]), best)
+                    if behind and b < a:
+                        dup |= same & neg[b]
+            if behind:
+                first.append(neg[a] & ~dup)
+            if a == 0:
+                dist, nearest = best, ob[0]
+            else:
+                # argmin's first minimum: only a strictly smaller value replaces it.
+                better = best < dist
+                dist = np.where(better, best, dist)
+                nearest = np.where(better, ob[a], nearest)
+        return dist, nearest, (np.column_stack(first) if behind else None)
+
+    def _sample_estimate_small(self, q, e, j, behind=True):
+        """:meth:`_sample_estimate` as whole (n, k, k) arrays: fewer calls on small batches,
+        the same values (the same operations element by element)."""
+        N = len(self.points)
+        far = j >= N
+        j = np.where(far, 0, j)
+        t = np.einsum("nkd,nkd->nk", q[:, None] - self.points[j], self.normals_[j])
+        t = np.where(far, np.inf, t)
+        est = np.clip(t, 0.0, e)
+        ob = np.where(far, -1, self.ids[j])
+        same = ob[:, :, None] == ob[:, None, :]
+        best = np.where(same, est[:, None, :], -np.inf).max(axis=2)
+        kk = np.argmin(best, axis=1)
+        r = np.arange(len(q))
+        if not behind:
+            return best[r, kk], ob[r, kk], None
+        neg = t < 0
+        dup = np.any(np.tril(same, -1) & neg[:, None, :], axis=2)
+        return best[r, kk], ob[r, kk], neg & ~dup
 
     def nearest_normal(self, points):
         """Outward normal of the nearest obstacle boundary sample, shape (n, d) (zeros: none)."""
@@ -439,7 +383,9 @@ class ClearanceField:
             out = np.flatnonzero(~inside)
             if out.size:
                 flat = world[out].reshape(-1, self.dim)
-                d, _ = self.core_distance(flat, cap=robot.r_max, full_inside=False)
+                far = self._may_have_samples(P[out], R[out], robot.body_points, rho, robot.r_max)
+                far = ~far.ravel()
+                d, _ = self.core_distance(flat, cap=robot.r_max, full_inside=False, known_far=far)
                 # The true surface bulges out between body samples by up to their sagitta.
                 body[out] = (d.reshape(len(out), -1) - robot.body_sag[None]).min(axis=1)
         else:
@@ -453,6 +399,11 @@ class ClearanceField:
             hi = self.upper - pts.max(axis=1)
             body[wi] = np.minimum(body[wi], np.minimum(lo, hi).min(axis=1))
         return body
+
+    def _may_have_samples(self, P, R, body, rho, bound):
+        """Body samples that may have a boundary sample within ``bound``
+        (:func:`~retrieval.planning._prefilter.body_samples_near`), shape (n_poses, n_body)."""
+        return body_samples_near(self, P, R, body, rho, bound)
 
     def _body_walls(self, robot, P, R):
         world = np.einsum("nij,kj->nki", R, robot.body_points) + P[:, None]

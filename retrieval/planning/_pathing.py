@@ -155,14 +155,24 @@ class _PathMixin:
                 return None, sorted({origin[s] for s in seg_fail if 0 <= s < k})
             # Fix every failing vertex, from the last one back (cuts shift later indices).
             give_up = set()
+            keys = {v: tuple(np.round(Wa[v] / (1e-6 * self.diag)).astype(int)) for v in vert_fail}
+            pre = self._precut(
+                W,
+                [
+                    v
+                    for v in vert_fail
+                    if 0 < v < k and cuts.get(keys[v], 0) < 3 and depth[v] < _MAX_CUT_DEPTH
+                ],
+                r_max,
+            )
             for v in sorted(vert_fail, reverse=True):
                 k = len(W) - 1
-                key = tuple(np.round(Wa[v] / (1e-6 * self.diag)).astype(int))
+                key = keys[v]
                 if (
                     0 < v < k
                     and cuts.get(key, 0) < 3
                     and depth[v] < _MAX_CUT_DEPTH
-                    and self._cut(W, nrm, origin, v, r_max)
+                    and self._cut(W, nrm, origin, v, r_max, pre)
                 ):
                     cuts[key] = cuts.get(key, 0) + 1
                     depth[v : v + 1] = [depth[v] + 1] * 2
@@ -184,18 +194,50 @@ class _PathMixin:
                 return None, sorted(give_up)
         return None, []
 
-    def _cut(self, W, nrm, origin, v, r_max):
+    def _cut_ends(self, W, v, r_max):
+        """The corner cut at vertex ``v``: points up to the half length back and forward."""
         a, p, b = W[v - 1], W[v], W[v + 1]
         la, lb = np.linalg.norm(p - a), np.linalg.norm(b - p)
         beta = min(r_max, 0.45 * la, 0.45 * lb)
         if beta <= 1e-9 * self.diag:
+            return None
+        return p - beta * (p - a) / la, p + beta * (b - p) / lb
+
+    def _precut(self, W, vs, r_max):
+        """Clearance and normal of the cut at each vertex in ``vs`` for the current ``W``, in
+        one batch (a segment's clearance and a point's normal do not depend on the batch);
+        :meth:`_cut` uses an entry only while its three waypoints are unchanged."""
+        out = {}
+        for v in vs:
+            ends = self._cut_ends(W, v, r_max)
+            if ends is not None:
+                out[v] = (W[v - 1].copy(), W[v].copy(), W[v + 1].copy(), *ends)
+        if out:
+            A = np.array([e[3] for e in out.values()])
+            B = np.array([e[4] for e in out.values()])
+            c, _, _ = segment_clearance(self.field, A, B, self.step)
+            n_mid = self.field.nearest_normal(0.5 * (A + B))
+            for i, v in enumerate(out):
+                out[v] = out[v] + (c[i], n_mid[i])
+        return out
+
+    def _cut(self, W, nrm, origin, v, r_max, pre=None):
+        ent = (pre or {}).get(v)
+        if ent is not None and all(
+            np.array_equal(x, y) for x, y in zip(ent[:3], W[v - 1 : v + 2], strict=True)
+        ):
+            A, B, c0, n_mid = ent[3:]
+        else:
+            ends = self._cut_ends(W, v, r_max)
+            if ends is None:
+                return False
+            A, B = ends
+            c0 = segment_clearance(self.field, A[None], B[None], self.step)[0][0]
+            n_mid = None
+        if not c0 > 0:
             return False
-        A = p - beta * (p - a) / la
-        B = p + beta * (b - p) / lb
-        c, _, _ = segment_clearance(self.field, A[None], B[None], self.step)
-        if not c[0] > 0:
-            return False
-        n_mid = self.field.nearest_normal(0.5 * (A + B))[0]
+        if n_mid is None:
+            n_mid = self.field.nearest_normal(0.5 * (A + B))[0]
         W[v : v + 1] = [A, B]
         nrm[v:v] = [n_mid]
         origin[v:v] = [origin[v - 1]]

@@ -213,8 +213,7 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
         # edges instead of removing them. Detaching restores every adjacency order, so later
         # queries see the graph as built.
         H = self.G_free
-        s_links, direct = self._links(H, sp, gp, clear_min)
-        g_links, _ = self._links(H, gp, sp, clear_min, direct=False)
+        (s_links, g_links), direct = self._links_many(H, [sp, gp], gp, clear_min)
         pos = {"s": sp, "g": gp}
         try:
             self._attach(H, "s", sp, s_links, pos)
