@@ -335,6 +335,8 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     """
     import cv2
 
+    from perception._points_jit import scatter
+
     params = PerceptionParams() if params is None else params
     if not isinstance(params, PerceptionParams):
         raise ValidationError("params", type(params).__name__, "expected PerceptionParams")
@@ -358,7 +360,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     t = time.perf_counter()
     keep, heights, _ = object_points(points, pixel, shape, plane, K, origin, params)
     label_image = np.full(shape[0] * shape[1], -1, np.int32)
-    label_image[pixel] = 0
+    scatter(label_image, pixel, np.zeros((), np.int32))
     timings["filter"] = time.perf_counter() - t
     if keep.sum() < 8:
         timings["total"] = time.perf_counter() - t_start
@@ -406,7 +408,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     pixel_label[obj_pixel] = obj_label
     pixel_label = pixel_label.reshape(shape)
     heights_img = np.full(shape[0] * shape[1], np.nan)
-    heights_img[pixel] = heights
+    scatter(heights_img, pixel, heights)
     heights_img = heights_img.reshape(shape)
     boxes = _label_boxes(obj_pixel, obj_label, int(labels.max()), shape[1])
     fits = fit_objects(

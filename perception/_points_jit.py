@@ -19,6 +19,7 @@ __all__ = [
     "height_peak_pool",
     "rows_within",
     "mark_missing",
+    "scatter",
 ]
 
 
@@ -203,3 +204,11 @@ def mark_missing(d):
             continue
         flat[i] = np.nan
     return n_ok, neg
+
+
+@numba.njit(cache=True)
+def scatter(out, idx, values):
+    """``out[idx] = values`` (a scalar or one value per index), in place: NumPy's fancy
+    assignment took twice as long on the 300k pixels of a frame."""
+    for i in range(idx.shape[0]):
+        out[idx[i]] = values[i] if values.ndim else values[()]

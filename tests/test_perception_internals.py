@@ -402,3 +402,19 @@ def test_compiled_missing_pixel_marking_equals_masks():
         with pytest.raises(ValidationError) as info:
             validate_inputs(e, K, np.eye(4))
         assert info.value.field == "depth" and info.value.value == min(bad, -0.125)
+
+
+def test_compiled_scatter_equals_fancy_assignment():
+    from perception._points_jit import scatter
+
+    rng = np.random.default_rng(9)
+    idx = rng.choice(5000, 3000, replace=False)
+    vals = rng.random(3000)
+    a, b = np.full(5000, np.nan), np.full(5000, np.nan)
+    scatter(a, idx, vals)
+    b[idx] = vals
+    np.testing.assert_array_equal(a, b)
+    la, lb = np.full(5000, -1, np.int32), np.full(5000, -1, np.int32)
+    scatter(la, idx, np.zeros((), np.int32))
+    lb[idx] = 0
+    np.testing.assert_array_equal(la, lb)
