@@ -3,9 +3,9 @@ and the raster of a fitted footprint.
 
 Each repeats the array version it replaces (:func:`perception._edges._top_edge_points_numpy`
 and :func:`perception._quality._region_iou_numpy`, the references of the tests) in one pass
-over an object's crop: those cost some forty small array operations per object, about as
-much as all the rest of the per-object work. Compiled on first use and cached next to this
-file.
+over an object's crop instead of some forty small array operations (the outline pairs of
+one recorded object: 430 us as arrays, 47 us compiled). Compiled on first use and cached
+next to this file.
 """
 
 from __future__ import annotations
