@@ -32,8 +32,6 @@ def _refine(points, normal, offset, threshold):
     offset : float
     n_inl : int
         Inliers among all points.
-    r : ndarray, shape (n,)
-        Signed distances of all points.
     sub_inl_r : ndarray
         Signed distances of the subset's inliers (for the noise estimate).
     """
@@ -56,7 +54,7 @@ def _refine(points, normal, offset, threshold):
         r = points @ normal + offset
         n_inl = int(np.count_nonzero(np.abs(r) < threshold))
     r_sub = r[::step]
-    return normal, offset, n_inl, r, r_sub[np.abs(r_sub) < threshold]
+    return normal, offset, n_inl, r_sub[np.abs(r_sub) < threshold]
 
 
 def _tls(q, normal):
@@ -176,7 +174,7 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         remaining[idx[inliers]] = False
     else:
         return None
-    normal, offset, n_inl, _r, r_in = _refine(points, normal, offset, params.plane_threshold)
+    normal, offset, n_inl, r_in = _refine(points, normal, offset, params.plane_threshold)
     # Robust noise level of the shelf points (MAD, on the refinement subset), used for the
     # object-height threshold.
     sigma = float(1.4826 * np.median(np.abs(r_in - np.median(r_in)))) if r_in.size else 0.0

@@ -324,8 +324,9 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
     n_mark = int(markers.max())
     if n_mark == 0:
-        regions = cv2.connectedComponents(core, connectivity=8)[1]
-        free, n_free, any_region = kj.free_cells(regions, inside)
+        comp = cv2.connectedComponents(core, connectivity=8)[1]
+        # Every component is a region: the same split with all labels kept.
+        regions, free, n_free, any_region = kj.split_regions(comp, int(comp.max()), inside)
     else:
         # OpenCV's watershed floods by the colour difference between neighbours: on the height
         # map that puts borders on height steps, and on a flat top it is a geodesic split.

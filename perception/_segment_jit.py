@@ -19,7 +19,6 @@ __all__ = [
     "jump_core",
     "watershed_inputs",
     "split_regions",
-    "free_cells",
     "fill_nearest",
 ]
 
@@ -108,24 +107,6 @@ def split_regions(lab, n_mark, inside):
                 if inside[i, j]:
                     n_unassigned += 1
     return regions, free, n_unassigned, any_region
-
-
-@numba.njit(cache=True)
-def free_cells(regions, inside):
-    """As :func:`split_regions` for a map already holding the regions (0 free)."""
-    h, w = regions.shape
-    free = np.zeros((h, w), np.uint8)
-    n_unassigned = 0
-    any_region = False
-    for i in range(h):
-        for j in range(w):
-            if regions[i, j] == 0:
-                free[i, j] = 1
-                if inside[i, j]:
-                    n_unassigned += 1
-            else:
-                any_region = True
-    return free, n_unassigned, any_region
 
 
 @numba.njit(cache=True)

@@ -332,7 +332,9 @@ def test_compiled_segmentation_steps_equal_array_expressions():
         np.testing.assert_array_equal(regions, ref)
         np.testing.assert_array_equal(free.view(bool), ref == 0)
         assert n_free == np.count_nonzero(inside & (ref == 0)) and any_region == (ref > 0).any()
-        f2, n2, a2 = kj.free_cells(ref, inside)
+        # A map already holding regions (connected components) keeps all its labels.
+        r2, f2, n2, a2 = kj.split_regions(ref, int(ref.max()), inside)
+        np.testing.assert_array_equal(r2, ref)
         np.testing.assert_array_equal(f2, free)
         assert (n2, a2) == (n_free, any_region)
         _, near = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 5, labelType=1)
