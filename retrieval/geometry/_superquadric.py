@@ -14,6 +14,7 @@ accuracy is tested on ``[0.05, 1.9]``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
@@ -188,6 +189,20 @@ def _check_points(points, dim, name="points"):
     return pts, single
 
 
+_REAL = (float, int, np.floating, np.integer)
+
+
+def _reals(values):
+    """A flat tuple or list of real scalars as Python floats, else None.
+
+    The common case of the checks below, done without NumPy: perception builds two shapes per
+    fitted object, and the array checks cost about 30 us per shape.
+    """
+    if isinstance(values, (tuple, list)) and all(isinstance(v, _REAL) for v in values):
+        return tuple(float(v) for v in values)
+    return None
+
+
 def _check_positive(name, values):
     arr = np.asarray(values, dtype=float)
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
@@ -195,9 +210,17 @@ def _check_positive(name, values):
     return arr
 
 
+def _positive_floats(name, values):
+    """:func:`_check_positive` as a tuple of floats."""
+    vals = _reals(values)
+    if vals is not None and all(math.isfinite(v) and v > 0 for v in vals):
+        return vals
+    return tuple(float(v) for v in _check_positive(name, values))
+
+
 def _check_eps(name, value):
     v = float(value)
-    if not np.isfinite(v) or not (EPS_MIN < v < EPS_MAX):
+    if not math.isfinite(v) or not (EPS_MIN < v < EPS_MAX):
         raise ValidationError(
             name,
             value,
@@ -207,6 +230,9 @@ def _check_eps(name, value):
 
 
 def _finite(name, values, size):
+    vals = _reals(values)
+    if vals is not None and len(vals) == size and all(math.isfinite(v) for v in vals):
+        return vals
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.size != size or not np.all(np.isfinite(arr)):
         raise ValidationError(name, values, f"expected {size} finite numbers")
@@ -424,9 +450,9 @@ class Superellipse(_SQMixin):
     dim: int = field(default=2, init=False, repr=False)
 
     def __post_init__(self):
-        ax = _check_positive("axes", (self.a, self.b))
-        object.__setattr__(self, "a", float(ax[0]))
-        object.__setattr__(self, "b", float(ax[1]))
+        a, b = _positive_floats("axes", (self.a, self.b))
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "b", b)
         object.__setattr__(self, "eps", _check_eps("eps", self.eps))
         object.__setattr__(self, "center", _finite("center", self.center, 2))
         object.__setattr__(self, "theta", _finite("theta", [self.theta], 1)[0])
