@@ -28,11 +28,20 @@ _LEVEL_FACTOR = 0.85
 _JUMP_SIGMAS = 2.5
 
 
-def _disk(r):
-    import cv2
+_DISKS = {}
 
+
+def _disk(r):
+    """The elliptic structuring element of radius ``r`` (at least 1), made once (read-only)."""
     r = max(int(r), 1)
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    disk = _DISKS.get(r)
+    if disk is None:
+        import cv2
+
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        disk.setflags(write=False)
+        _DISKS[r] = disk
+    return disk
 
 
 def _u8(mask):
@@ -259,7 +268,133 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
 
 def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     """:func:`segment_heightmap`, also returning the top faces its split analysis found
-    (final segment -> ``(box, h_top, face_labels, stats)``, see :func:`_split_top_faces`)."""
+    (final segment -> ``(box, h_top, face_labels, stats)``, see :func:`_split_top_faces`).
+
+    Between the OpenCV filters, the steps run as compiled kernels
+    (:mod:`perception._segment_jit`, :mod:`perception._labels_jit`): the hole and blob
+    labellings by runs, the jump cut
+    with its components, the nearest-region fill by the chamfer passes of
+    ``cv2.distanceTransformWithLabels`` and the top-face analysis; the outputs are those of
+    :func:`_segment_faces_opencv`, cell for cell.
+    """
+    import cv2
+
+    from perception import _labels_jit as lj
+    from perception import _segment_jit as kj
+
+    res = hm.resolution
+    valid, h0 = kj.heights_in(np.ascontiguousarray(hm.height))
+    r_close = int(min(max(np.ceil(spacing_cells), 1), 6))  # np.clip, without its overhead
+    kc = _disk(r_close)
+    mask = cv2.morphologyEx(_u8(valid), cv2.MORPH_CLOSE, kc)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _disk(1))
+    # Small holes inside a blob are missing data (noise, removed outliers), not free space:
+    # left open they ring themselves with false height jumps. Holes as large as a blob can
+    # be real gaps enclosed by several objects and stay.
+    min_cells = params.min_blob_area / res**2
+    lj.fill_small_holes(mask, min_cells)
+    # Heights for the filled holes, grown in from their rims (a hole of the allowed area is at
+    # most 7 cells deep at 1 mm); a 0 there would read as a deep pit ringed by height jumps.
+    hfill = kj.hole_heights(valid, h0, cv2.morphologyEx(h0, cv2.MORPH_CLOSE, kc), mask)
+    n_dropped, n_left = lj.drop_small_blobs(mask, min_cells)
+    if not n_left:
+        return np.zeros(mask.shape, np.int32), hfill, n_dropped, {}
+    # Height jumps: local max - local min within the blob, away from the rim, in components
+    # of 4+ cells (see _segment_faces_opencv). A 5x5 median first: single noisy cells must
+    # not cut holes into a flat top.
+    hmed = cv2.medianBlur(hfill, 5)
+    inside = mask.view(bool)
+    jump_thr = max(params.height_jump, _JUMP_SIGMAS * noise_sigma)
+    if mask.size - n_left < 4:
+        # Fewer than 4 background cells: the reference's jump filter then drops its first
+        # kept component instead of the background (``[1:]``); keep that, from the reference.
+        return _segment_faces_opencv(hm, params, spacing_cells, noise_sigma)
+    rim = cv2.erode(mask, _disk(2))
+    core, _n_jump = kj.jump_core_fused(hmed, mask, np.float32(jump_thr), rim, 4)
+    dt = cv2.distanceTransform(core, cv2.DIST_L2, 5)
+    markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
+    n_mark = int(markers.max())
+    if n_mark == 0:
+        lab = cv2.connectedComponents(core, connectivity=8)[1]
+        n_mark = int(lab.max())  # every component is a region
+    else:
+        # OpenCV's watershed floods by the colour difference between neighbours: on the height
+        # map that puts borders on height steps, and on a flat top it is a geodesic split.
+        hmax_all = max(float(hfill.max()), 1e-6)
+        img, wm = kj.watershed_inputs(hfill, hmax_all, markers, inside, n_mark + 1)
+        lab = cv2.watershed(img, wm)
+    # Every remaining blob cell (jumps, watershed lines, thin parts) takes the nearest region.
+    regions = _nearest_regions(lab, n_mark, inside)
+    regions, faces, all_counts = _top_faces_fast(
+        regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
+    )
+    return _relabel(regions, hfill, n_dropped, faces, all_counts, min_cells)
+
+
+_REACH = 4  # cells: the free cells' neighbourhood the nearest-region fill looks at first
+
+
+def _nearest_regions(lab, n_mark, inside):
+    """Regions grown over the free blob cells: :func:`perception._labels_jit.nearest_regions`
+    (OpenCV's nearest-zero labelling), on the free cells' neighbourhood when that is provably
+    enough (:func:`perception._labels_jit.nearest_regions_near`), else on the whole map."""
+    import cv2
+
+    from perception import _labels_jit as lj
+    from perception import _segment_jit as kj
+
+    free, n_free, any_region, regions, free_idx = kj.free_cells(lab, n_mark, inside)
+    if not (n_free and any_region):
+        return regions
+    side = 2 * _REACH + 1
+    near_free = cv2.dilate(free, np.ones((side, side), np.uint8))
+    if lj.nearest_regions_near(lab, n_mark, regions, free_idx, near_free, _REACH):
+        return regions
+    return lj.nearest_regions(lab, n_mark, inside)
+
+
+def _top_faces_fast(regions, hfill, valid, min_cells, band):
+    """:func:`_split_top_faces` by the compiled :func:`perception._labels_jit.top_faces`;
+    when a segment splits, :func:`_split_top_faces` itself."""
+    from perception import _labels_jit as lj
+    from perception import _segment_jit as kj
+
+    sizes, boxes = kj.label_boxes(regions, int(regions.max()))
+    status, h_top, lab_buf, lab_off, stats_buf, st_off = lj.top_faces(
+        regions, hfill, valid, sizes, boxes, float(min_cells), float(band)
+    )
+    if (status == 2).any():
+        return _split_top_faces(regions, hfill, valid, min_cells, band)
+    faces = {}
+    for k in np.flatnonzero(status == 1).tolist():
+        r0, r1, c0, c1 = boxes[k].tolist()
+        lab = lab_buf[lab_off[k] : lab_off[k + 1]].reshape(r1 - r0, c1 - c0)
+        box = (slice(r0, r1, None), slice(c0, c1, None))
+        faces[k] = (box, float(h_top[k]), lab, stats_buf[st_off[k] : st_off[k + 1]])
+    return regions, faces, sizes
+
+
+def _relabel(regions, hfill, n_dropped, faces, all_counts, min_cells):
+    """Segments relabelled 1..K, dropping tiny ones (counted)."""
+    from perception import _segment_jit as kj
+
+    # Label counts by bincount (np.unique sorts every labelled cell).
+    if all_counts is None:
+        all_counts = np.bincount(regions.ravel())
+    ids = np.flatnonzero(all_counts)
+    ids = ids[ids > 0]
+    counts = all_counts[ids]
+    keep = ids[counts >= min_cells]
+    n_dropped += int(np.sum(counts < min_cells))
+    lut = np.zeros(all_counts.size, np.int32)  # the counts run to the largest label
+    lut[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
+    faces = {int(lut[k]): f for k, f in faces.items() if lut[k] > 0}
+    return kj.relabel(regions, lut), hfill, n_dropped, faces
+
+
+def _segment_faces_opencv(hm, params, spacing_cells=1.0, noise_sigma=0.0):
+    """:func:`_segment_faces` step by step with OpenCV calls and array expressions: the
+    reference of its fused kernels (1.6-1.8x slower on recorded shelf frames)."""
     import cv2
 
     res = hm.resolution

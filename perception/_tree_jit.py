@@ -123,7 +123,9 @@ def _tree_kernel(dt, levels, ratio):
             rj = j
             for q in range(_neighbours(c, h, w, pos, nbuf)):
                 nb = nbuf[q]
-                if parent[nb] < 0:
+                # Inactive, or a direct child of j's root (most neighbours, once joined):
+                # nothing to join, and no find.
+                if parent[nb] < 0 or parent[nb] == rj:
                     continue
                 rb = _find(parent, nb)
                 if rb != rj:
