@@ -6,10 +6,11 @@ distance to the curve, ``(N - 1) / |grad N|``, where ``N`` is the radial gauge (
 curve, homogeneous of degree one). The Jacobian is the analytic Gauss-Newton one, ``h dN/dx``
 (``h = 1 / |grad N|`` held fixed: the dropped term is proportional to ``N - 1``, zero on the
 curve). The weighted residuals are minimized under a robust loss (``soft_l1`` by default) by a
-Levenberg-Marquardt iteration over all objects and all their starts (padded point arrays,
-weight-0 padding): compiled (:func:`perception._lm_jit.superellipse_lm`), with the vectorized
-NumPy :func:`perception._lm.batched_lm` as its reference; the SciPy ``least_squares`` (trf)
-solve of the same objective is kept as ``method="trf"`` for reference.
+Levenberg-Marquardt iteration over all objects and all their starts, compiled with the
+starts and the start selection (:func:`perception._lm_jit.fit_batch`; its reference
+:func:`_fit_superellipses_numpy` runs :func:`perception._lm_jit.superellipse_lm` on padded
+arrays, whose own reference is the vectorized NumPy :func:`perception._lm.batched_lm`); the
+SciPy ``least_squares`` (trf) solve of the same objective is kept as ``method="trf"``.
 
 Initialization is from the outline's second moments (PCA axes; extents from the projections)
 and, as a second start when it disagrees, from ``cv2.minAreaRect``; ``eps`` starts from the
@@ -52,6 +53,17 @@ _TINY = 1e-300
 # iterations, for a shape change of a few hundredths of a millimetre.
 _STALL = (4, 1e-3)
 _BOUNDS = (np.array([-np.inf] * 5 + [-12.0]), np.array([np.inf] * 5 + [12.0]))
+# Start angles closer than this are one start (see _starts).
+_DIFF_TOL = math.radians(3.0)
+# Outlines of fewer clean points than this (the pipeline fits at least 8), or whose
+# minAreaRect is thinner than _MIN_ASPECT times its length (points on a line; the pipeline's
+# objects are far from it), take the reference path. Such fits have no unique minimum (the
+# shape may grow without bound at zero cost), so round-off decides where the iteration ends:
+# the reference path is the previous code, bit for bit, and ends where it did.
+_MIN_COMPILED = 8
+_MIN_ASPECT = 1e-4
+# perception._lm_jit.LOSS_CODES (not imported from there: that loads Numba).
+_LOSS_CODES = {"linear": 0, "soft_l1": 1, "cauchy": 2, "huber": 3, "arctan": 4}
 
 
 def eps_from_area_ratio(ratio):
@@ -175,7 +187,7 @@ def _starts(pts):
     area = abs(cv2.contourArea(cv2.convexHull(p32)))
     ths = [th_pca, th_rect]
     diff = abs(((th_pca - th_rect) + np.pi / 4) % (np.pi / 2) - np.pi / 4)
-    if diff < math.radians(3.0):
+    if diff < _DIFF_TOL:
         ths = ths[:1]
     cs = np.array([[math.cos(t), math.sin(t)] for t in ths])
     # Outline extents along each start's two axes, all projections in one product.
@@ -356,6 +368,12 @@ def fit_superellipses(
     winning fit that has not converged within the budget is re-solved with the ``"trf"``
     reference (a few in a thousand outlines).
 
+    After the OpenCV calls of the starts, the whole fit runs in one compiled call
+    (:func:`perception._lm_jit.fit_batch`; :func:`_fit_superellipses_numpy` is its
+    reference): on 60 recorded frames of 9 objects, this function with the boundary samples
+    and the quality of its fits took 11.7 ms per frame before and 4.4 ms after (medians, same
+    run).
+
     Parameters
     ----------
     point_sets : list of array-like, each shape (n_i, 2)
@@ -365,6 +383,91 @@ def fit_superellipses(
     -------
     list of SEResult
     """
+    n_obj = len(point_sets)
+    if weight_sets is None:
+        weight_sets = [None] * n_obj
+    if len(weight_sets) != n_obj:
+        raise ValueError("point_sets and weight_sets differ in length")
+    if n_obj == 0:
+        return []
+    if loss not in _LOSS_CODES:
+        raise ValueError(f"unknown loss {loss!r}")
+    raw = [np.asarray(p, dtype=float).reshape(-1, 2) for p in point_sets]
+    wts = [
+        np.ones(len(p)) if w is None else np.asarray(w, dtype=float).ravel()
+        for p, w in zip(raw, weight_sets, strict=True)
+    ]
+    kw = dict(loss=loss, f_scale=f_scale, max_nfev=max_nfev, accept_rms=accept_rms)
+    if any(len(w) != len(p) for p, w in zip(raw, wts, strict=True)):
+        # Let the reference raise its error.
+        return _fit_superellipses_numpy(point_sets, weight_sets, **kw)
+    import cv2
+
+    from perception._lm_jit import clean_points, fit_batch
+
+    raw_off = np.zeros(n_obj + 1, np.int64)
+    np.cumsum([len(p) for p in raw], out=raw_off[1:])
+    pts, sw, off = clean_points(np.concatenate(raw), np.concatenate(wts), raw_off)
+    if np.diff(off).min() < _MIN_COMPILED:
+        return _fit_superellipses_numpy(point_sets, weight_sets, **kw)
+    p32 = pts.astype(np.float32)
+    th_rect = np.empty(n_obj)
+    area = np.empty(n_obj)
+    bounds = off.tolist()
+    for i in range(n_obj):
+        # minAreaRect takes the hull of its points first (from the sorted points: the same
+        # hull, whatever their order); given the hull, it skips most of that work.
+        hull = cv2.convexHull(p32[bounds[i] : bounds[i + 1]])
+        (_, _), (w, h), angle = cv2.minAreaRect(hull)
+        if not min(w, h) > _MIN_ASPECT * max(w, h):
+            # A (near) straight outline: see _MIN_ASPECT.
+            return _fit_superellipses_numpy(point_sets, weight_sets, **kw)
+        th_rect[i] = math.radians(angle)
+        area[i] = abs(cv2.contourArea(hull))
+    k_stall, s_tol = _STALL
+    best_x, best_cost, best_ok, res, shape = fit_batch(
+        pts,
+        sw,
+        off,
+        th_rect,
+        area,
+        _EPS_GRID,
+        _NEG_RATIO_GRID,
+        _DIFF_TOL,
+        _LOSS_CODES[loss],
+        float(f_scale),
+        int(max_nfev),
+        1e-5,
+        1e-5,
+        1e-3,
+        _BOUNDS[0],
+        _BOUNDS[1],
+        k_stall,
+        s_tol,
+        float(accept_rms),
+    )
+    out = []
+    for i, (a, b, eps, cx, cy, th) in enumerate(shape.tolist()):
+        o0, o1 = bounds[i], bounds[i + 1]
+        ok = math.isfinite(best_cost[i])
+        if not (best_ok[i] and ok):
+            # See _fit_superellipses_numpy.
+            ref = _fit_trf(pts[o0:o1], sw[o0:o1], loss, f_scale, max_nfev, accept_rms)
+            if ref.success or not ok:
+                out.append(ref)
+                continue
+        sq = Superellipse(a, b, eps, (cx, cy), th)
+        out.append(SEResult(sq, res[o0:o1], bool(best_ok[i] and ok), float(best_cost[i])))
+    return out
+
+
+def _fit_superellipses_numpy(
+    point_sets, weight_sets=None, *, loss="soft_l1", f_scale=0.0015, max_nfev=50, accept_rms=0.0012
+):
+    """:func:`fit_superellipses` with the starts, start costs, selection and residuals in
+    NumPy and the LM through :func:`perception._lm_jit.superellipse_lm` on padded arrays
+    (the reference of the compiled driver; also the path of outlines of fewer than
+    ``_MIN_COMPILED`` clean points)."""
     n_obj = len(point_sets)
     if weight_sets is None:
         weight_sets = [None] * n_obj

@@ -22,10 +22,29 @@ def _boundary(sq, n):
 
 
 _W_DENSE = np.linspace(-np.pi, np.pi, 257)
+_C_DENSE, _S_DENSE = np.cos(_W_DENSE), np.sin(_W_DENSE)
+# sin(pi) = 1e-16 would become 1e-16^eps (0.16 for a box): exact zeros on the axes.
+_C_DENSE[np.abs(_C_DENSE) < 1e-12] = 0.0
+_S_DENSE[np.abs(_S_DENSE) < 1e-12] = 0.0
 
 
 def _boundaries(sqs, n):
-    """:func:`_boundary` of several superellipses, the dense sampling batched over them.
+    """:func:`_boundary` of several superellipses, in one compiled pass over them.
+
+    Returns
+    -------
+    list of ndarray, each shape (n, 2)
+    """
+    if not sqs:
+        return []
+    from perception._fit_jit import boundaries
+
+    shape = np.array([(sq.a, sq.b, sq.eps, sq.theta, sq.center[0], sq.center[1]) for sq in sqs])
+    return list(boundaries(shape, _C_DENSE, _S_DENSE, int(n)))
+
+
+def _boundaries_numpy(sqs, n):
+    """:func:`_boundaries` in array operations (the compiled kernel's reference).
 
     Returns
     -------
@@ -36,10 +55,7 @@ def _boundaries(sqs, n):
     a = np.array([[sq.a] for sq in sqs])
     b = np.array([[sq.b] for sq in sqs])
     eps = np.array([[sq.eps] for sq in sqs])
-    c, s = np.cos(_W_DENSE), np.sin(_W_DENSE)
-    # sin(pi) = 1e-16 would become 1e-16^eps (0.16 for a box): exact zeros on the axes.
-    c[np.abs(c) < 1e-12] = 0.0
-    s[np.abs(s) < 1e-12] = 0.0
+    c, s = _C_DENSE, _S_DENSE
     lu = a * np.sign(c) * np.abs(c) ** eps
     lv = b * np.sign(s) * np.abs(s) ** eps
     arc = np.cumsum(np.hypot(np.diff(lu, axis=1), np.diff(lv, axis=1)), axis=1)
@@ -58,13 +74,15 @@ def _region_iou(sq, top_mask, top_origin, hm):
     Cells are inside when ``|u/a|^(2/eps) + |v/b|^(2/eps) <= 1`` (the gauge test without
     its root); only cells in the footprint's bounding box are tested.
     """
-    from perception._objects_jit import footprint_counts
+    # The raster of the quality kernel (most cells decided by row ranges), so the tests of
+    # this function check it too.
+    from perception._fit_jit import _footprint_counts
 
     box = _iou_box(sq, top_mask, top_origin, hm)
     if box is None:
         return 0.0
     r_lo, r_hi, c_lo, c_hi, n_top = box
-    n_in, inter = footprint_counts(
+    n_in, inter = _footprint_counts(
         np.ascontiguousarray(top_mask, bool),
         r_lo,
         r_hi,
@@ -133,7 +151,53 @@ def _region_iou_numpy(sq, top_mask, top_origin, hm):
 
 
 def _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0, bnd=None):
+    """The :class:`FitQuality` of one fit: its numbers in one compiled call
+    (:func:`perception._fit_jit.quality_terms`; :func:`_quality_numpy` is the reference)."""
+    residuals = fit.residuals
+    if not (len(residuals) == len(reliable) == len(uv) > 0):
+        return _quality_numpy(fit, uv, reliable, top_mask, top_origin, hm, params, noise, bnd)
+    from perception._fit_jit import quality_terms
+
+    sq = fit.sq
+    if bnd is None:
+        bnd = _boundary(sq, 64)
+    rms, coverage, iou, n_rel = quality_terms(
+        np.ascontiguousarray(residuals, float),
+        np.ascontiguousarray(reliable, bool),
+        np.ascontiguousarray(uv, float),
+        np.ascontiguousarray(bnd, float),
+        np.array([sq.a, sq.b, sq.eps, sq.theta, sq.center[0], sq.center[1]]),
+        max(_COVERAGE_TOL_MIN, _COVERAGE_TOL_CELLS * hm.resolution),
+        np.ascontiguousarray(top_mask, bool),
+        int(top_origin[0]),
+        int(top_origin[1]),
+        np.array([hm.u0, hm.v0, hm.resolution], float),
+    )
+    return _quality_result(fit, rms, coverage, iou, len(uv), n_rel, params, noise)
+
+
+def _quality_result(fit, rms, coverage, iou, n_points, n_reliable, params, noise):
     reasons = [] if fit.success else ["not_converged"]
+    # What the sensor noise alone explains is not a poor fit.
+    if rms > max(params.rms_max, 2.0 * noise):
+        reasons.append("rms")
+    if coverage < params.coverage_min:
+        reasons.append("coverage")
+    if iou < params.mask_iou_min:
+        reasons.append("shape_mismatch")
+    return FitQuality(
+        rms=rms,
+        coverage=coverage,
+        flagged=bool(reasons),
+        reason=";".join(reasons),
+        mask_iou=iou,
+        n_points=int(n_points),
+        n_reliable=int(n_reliable),
+    )
+
+
+def _quality_numpy(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0, bnd=None):
+    """:func:`_quality` in array operations (the reference)."""
     r_use = fit.residuals[reliable] if reliable.any() else fit.residuals
     # Trimmed RMS: the worst 5 % (stray edge pixels) do not decide the flag.
     r2 = np.sort(r_use**2)
@@ -153,19 +217,4 @@ def _quality(fit, uv, reliable, top_mask, top_origin, hm, params, noise=0.0, bnd
     else:
         coverage = 0.0
     iou = _region_iou(fit.sq, top_mask, top_origin, hm)
-    # What the sensor noise alone explains is not a poor fit.
-    if rms > max(params.rms_max, 2.0 * noise):
-        reasons.append("rms")
-    if coverage < params.coverage_min:
-        reasons.append("coverage")
-    if iou < params.mask_iou_min:
-        reasons.append("shape_mismatch")
-    return FitQuality(
-        rms=rms,
-        coverage=coverage,
-        flagged=bool(reasons),
-        reason=";".join(reasons),
-        mask_iou=iou,
-        n_points=int(len(uv)),
-        n_reliable=int(reliable.sum()),
-    )
+    return _quality_result(fit, rms, coverage, iou, len(uv), reliable.sum(), params, noise)
