@@ -28,10 +28,43 @@ def build_heightmap(uv, heights, resolution):
     -------
     HeightMap
     """
+    return _build_heightmap_cells(uv, heights, resolution)[0]
+
+
+def _grid(uv, resolution):
+    """Lower corner and size (columns, rows) of the grid holding ``uv`` with its margin."""
     # Column by column: a reduction over axis 0 of an (n, 2) array is 10x slower here.
     lo = np.array([uv[:, 0].min(), uv[:, 1].min()]) - _MARGIN_CELLS * resolution
     hi = np.array([uv[:, 0].max(), uv[:, 1].max()]) + _MARGIN_CELLS * resolution
     size = np.minimum(np.ceil((hi - lo) / resolution).astype(int) + 1, _MAX_CELLS)
+    return lo, size
+
+
+def _build_heightmap_cells(uv, heights, resolution):
+    """:func:`build_heightmap`, also returning each point's flat cell (-1 off the grid), by
+    the compiled :func:`perception._heightmap_jit.cell_maxima`."""
+    from perception._heightmap_jit import cell_maxima
+
+    uv = np.ascontiguousarray(uv, float)
+    lo, size = _grid(uv, resolution)
+    hmax, count, cell = cell_maxima(
+        uv,
+        np.ascontiguousarray(heights, float),
+        float(lo[0]),
+        float(lo[1]),
+        float(resolution),
+        int(size[0]),
+        int(size[1]),
+    )
+    hm = HeightMap(
+        height=hmax, count=count, u0=float(lo[0]), v0=float(lo[1]), resolution=float(resolution)
+    )
+    return hm, cell
+
+
+def _build_heightmap_numpy(uv, heights, resolution):
+    """:func:`build_heightmap` in array operations (the compiled kernel's reference)."""
+    lo, size = _grid(uv, resolution)
     cols, rows, ok = _cells(uv, lo, resolution, size)
     flat = rows[ok] * size[0] + cols[ok]
     hmax = np.full(size[0] * size[1], -np.inf)

@@ -1,11 +1,12 @@
-"""Compiled per-object loops of the fit stage (Numba): the outline pixel pairs of a top face
-and the raster of a fitted footprint.
+"""Compiled per-object loops of the fit stage (Numba): the outline pixel pairs of a top face,
+and the small per-object steps around them (bounding boxes, face pixels, face height, the
+angular subsample of the outline).
 
-Each repeats the array version it replaces (:func:`perception._edges._top_edge_points_numpy`
-and :func:`perception._quality._region_iou_numpy`, the references of the tests) in one pass
-over an object's crop instead of some forty small array operations (the outline pairs of
-one recorded object: 430 us as arrays, 47 us compiled). Compiled on first use and cached
-next to this file.
+Each repeats the array version it replaces (:func:`perception._edges._top_edge_points_numpy`,
+:func:`perception._pipeline._even_subsample` and the array expressions kept in the tests) in
+one pass over an object's crop instead of several small array operations (the outline pairs of
+one recorded object: 430 us as arrays, 47 us compiled). Compiled on first use and cached next
+to this file.
 """
 
 from __future__ import annotations
@@ -13,7 +14,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["edge_pairs", "footprint_counts"]
+__all__ = [
+    "edge_pairs",
+    "pixel_boxes",
+    "face_pixels",
+    "face_median",
+    "even_subsample",
+]
 
 _DR = np.array([0, 0, 1, -1])
 _DC = np.array([1, -1, 0, 0])
@@ -106,42 +113,93 @@ def edge_pairs(member, own, depth, heights, r0, c0, K, R, o, n, base, tol):
 
 
 @numba.njit(cache=True)
-def footprint_counts(
-    top_mask, r_lo, r_hi, c_lo, c_hi, orow, ocol, u0, v0, res, cx, cy, c, s, a, b, p
-):
-    """Cells of the crop box ``[r_lo, r_hi) x [c_lo, c_hi)`` inside a superellipse, and
-    those of them in ``top_mask``.
+def pixel_boxes(flat, lab, n, width):
+    """Bounding boxes ``(r0, r1, c0, c1)`` of labels ``1..n``, row ``k - 1`` for label ``k``
+    (``r0 = -1``: absent), of labelled pixels given as flat indices ``flat`` (row-major,
+    ``width`` columns) with labels ``lab`` (others than ``1..n`` ignored): one pass over the
+    object pixels instead of the whole image."""
+    out = np.full((n, 4), -1, np.int64)
+    for i in range(flat.shape[0]):
+        k = lab[i]
+        if k <= 0 or k > n:
+            continue
+        r = flat[i] // width
+        c = flat[i] - r * width
+        b = out[k - 1]
+        if b[0] < 0:
+            b[0], b[1], b[2], b[3] = r, r + 1, c, c + 1
+        else:
+            b[0] = min(b[0], r)
+            b[1] = max(b[1], r + 1)
+            b[2] = min(b[2], c)
+            b[3] = max(b[3], c + 1)
+    return out
 
-    The crop starts at cell ``(orow, ocol)`` of a height map whose first cell corner is at
-    ``(u0, v0)``; ``(cx, cy, c, s)`` are the centre and the cosine and sine of the angle,
-    ``p = 2 / eps``. A cell is inside when ``|u/a|^p + |v/b|^p <= 1`` at its centre.
-    """
-    sure_r = 2.0 ** (-1.0 / p)
-    n_in = 0
-    inter = 0
-    for r in range(r_lo, r_hi):
-        v = v0 + (r + orow + 0.5) * res - cy
-        for col in range(c_lo, c_hi):
-            u = u0 + (col + ocol + 0.5) * res - cx
-            lu = abs(c * u + s * v) / a
-            lv = abs(c * v - s * u) / b
-            big = max(lu, lv)
-            if big <= sure_r or lu + lv <= 1.0:
-                inside = True
-            elif big > 1.0:
-                inside = False
-            else:
-                # The unit disk lies inside the p-ball for p >= 2 and holds it for p <= 2:
-                # the powers are needed on one side of the circle only.
-                r2 = lu * lu + lv * lv
-                if p >= 2.0 and r2 <= 1.0:
-                    inside = True
-                elif p <= 2.0 and r2 > 1.0:
-                    inside = False
-                else:
-                    inside = lu**p + lv**p <= 1.0
-            if inside:
-                n_in += 1
-                if top_mask[r, col]:
-                    inter += 1
-    return n_in, inter
+
+@numba.njit(cache=True)
+def face_pixels(pixel_label, heights, r0, r1, c0, c1, k, thr):
+    """The object's pixels ``pixel_label == k`` in the image crop ``[r0, r1) x [c0, c1)``,
+    those of them at least ``thr`` high (0/1, for OpenCV), and its crop of ``heights``."""
+    own = np.zeros((r1 - r0, c1 - c0), np.bool_)
+    high = np.zeros((r1 - r0, c1 - c0), np.uint8)
+    for i in range(r1 - r0):
+        for j in range(c1 - c0):
+            if pixel_label[r0 + i, c0 + j] == k:
+                own[i, j] = True
+                if heights[r0 + i, c0 + j] >= thr:
+                    high[i, j] = 1
+    return own, high
+
+
+@numba.njit(cache=True)
+def face_median(member, own, heights, r0, c0):
+    """Median height over the finite pixels of ``member & own`` (crop at ``(r0, c0)`` of
+    ``heights``); NaN when there is none."""
+    h, w = member.shape
+    vals = np.empty(h * w)
+    m = 0
+    for i in range(h):
+        for j in range(w):
+            if member[i, j] and own[i, j]:
+                v = heights[r0 + i, c0 + j]
+                if np.isfinite(v):
+                    vals[m] = v
+                    m += 1
+    if m == 0:
+        return np.nan
+    return np.median(vals[:m])
+
+
+@numba.njit(cache=True)
+def even_subsample(uv, occluded, occluded_weight, n_max):
+    """At most ``n_max`` outline points evenly spread in angle about their centroid, with
+    their weights (``occluded_weight`` for occluded points, else 1)."""
+    n = uv.shape[0]
+    cu = 0.0
+    cv = 0.0
+    for i in range(n):
+        cu += uv[i, 0]
+        cv += uv[i, 1]
+    cu /= n
+    cv /= n
+    ang = np.empty(n)
+    for i in range(n):
+        ang[i] = np.arctan2(uv[i, 1] - cv, uv[i, 0] - cu)
+    # Stable: equal angles (a side-wall pixel paired twice) keep their input order.
+    order = np.argsort(ang, kind="mergesort")
+    m = n
+    if n > n_max:
+        m = n_max
+        step = n / n_max
+        sel = np.empty(m, np.int64)
+        for i in range(m):
+            sel[i] = order[np.int64(i * step)]
+        order = sel
+    out = np.empty((m, 2))
+    w = np.empty(m)
+    for i in range(m):
+        j = order[i]
+        out[i, 0] = uv[j, 0]
+        out[i, 1] = uv[j, 1]
+        w[i] = occluded_weight if occluded[j] else 1.0
+    return out, w

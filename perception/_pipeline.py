@@ -23,8 +23,8 @@ import numpy as np
 
 from perception._edges import top_edge_points
 from perception._fit import canonical_params, fit_superellipses
-from perception._heightmap import build_heightmap, percentile_linear, points_to_cells
-from perception._plane import fit_shelf_plane
+from perception._heightmap import _build_heightmap_cells, percentile_linear
+from perception._plane import _fit_shelf_plane
 from perception._points import depth_to_points, organized_outlier_mask, validate_inputs
 from perception._quality import _boundaries, _quality
 from perception._segment import _segment_faces, _u8
@@ -35,7 +35,6 @@ from perception._types import (
     FittedObject,
     PerceptionParams,
     PerceptionResult,
-    minus_rows,
 )
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
@@ -43,7 +42,7 @@ from retrieval.geometry import Superellipse
 __all__ = ["perceive", "object_points", "fit_objects"]
 
 
-def object_points(points, pixel, shape, plane, K, origin, params):
+def object_points(points, pixel, shape, plane, K, origin, params, heights=None):
     """Boolean mask of the object points: above the plane and not statistical outliers.
 
     Parameters
@@ -56,6 +55,8 @@ def object_points(points, pixel, shape, plane, K, origin, params):
     origin : ndarray, shape (3,)
         Camera centre.
     params : PerceptionParams
+    heights : ndarray, shape (n,), optional
+        ``plane.height(points)``, when already known.
 
     Returns
     -------
@@ -66,7 +67,8 @@ def object_points(points, pixel, shape, plane, K, origin, params):
     """
     from perception._points_jit import above_in_roi
 
-    heights = plane.height(points)
+    if heights is None:
+        heights = plane.height(points)
     thr = max(params.min_height, params.height_sigmas * plane.noise_sigma)
     (x0, y0), (x1, y1) = ((0.0, 0.0), (0.0, 0.0)) if params.roi is None else params.roi
     above = above_in_roi(
@@ -135,28 +137,36 @@ def _grown(sl, margin, size):
     )
 
 
-def _clean_member(member):
-    """Top-face pixels without noise specks and holes (which would make false inner edges)."""
+def _clean_member(high):
+    """Top-face pixels without noise specks and holes (which would make false inner edges).
+
+    ``high``: the candidate pixels, 0/1 ``uint8``; returns a boolean mask.
+    """
     import cv2
 
-    m = member.astype(np.uint8)
     k = np.ones((3, 3), np.uint8)
-    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    m = cv2.morphologyEx(high, cv2.MORPH_OPEN, k)
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
-        return member
+        return high.view(bool)
     filled = np.zeros_like(m)
     cv2.drawContours(filled, [max(contours, key=cv2.contourArea)], -1, 1, thickness=-1)
-    return filled > 0
+    return filled.view(bool)
 
 
 def _even_subsample(uv, weights, n_max):
-    """At most ``n_max`` points, evenly spread in angle about the centroid."""
+    """At most ``n_max`` points, evenly spread in angle about the centroid (the reference of
+    the compiled :func:`perception._objects_jit.even_subsample`)."""
     c = uv.mean(axis=0)
-    order = np.argsort(np.arctan2(uv[:, 1] - c[1], uv[:, 0] - c[0]))
+    order = np.argsort(np.arctan2(uv[:, 1] - c[1], uv[:, 0] - c[0]), kind="stable")
     if len(order) > n_max:
         order = order[np.linspace(0, len(order), int(n_max), endpoint=False).astype(int)]
     return uv[order], weights[order]
+
+
+def _boxes_as_slices(boxes):
+    """Rows ``(r0, r1, c0, c1)`` (``r0 < 0``: none) as pairs of slices or None."""
+    return [None if r0 < 0 else (slice(r0, r1), slice(c0, c1)) for r0, r1, c0, c1 in boxes.tolist()]
 
 
 def fit_objects(
@@ -207,44 +217,48 @@ def fit_objects(
         ``(label, sq, height, quality, contour_world, reliable)``; segments without a usable
         outline are left out.
     """
-    from scipy.ndimage import find_objects
+    from perception._objects_jit import even_subsample, face_median, face_pixels
+    from perception._segment_jit import label_boxes
 
     n_lab = int(labels.max())
     if n_lab == 0:
         return []
     hh, ww = pixel_label.shape
     # Bounding boxes of every segment, in the height map and in the image, in one pass each.
-    cell_boxes = find_objects(labels, max_label=n_lab)
+    cell_boxes = label_boxes(np.ascontiguousarray(labels, np.int32), n_lab)[1].tolist()
     if pixel_boxes is None:
-        pixel_boxes = find_objects(pixel_label, max_label=n_lab)
-        pixel_boxes = pixel_boxes + [None] * (n_lab - len(pixel_boxes))
+        flat = np.flatnonzero(pixel_label > 0)
+        pixel_boxes = _label_boxes(flat, pixel_label.ravel()[flat], n_lab, ww)
     tol = max(0.004, 3.0 * noise)
+    heights_img = np.asarray(heights_img, float)
     todo = []
     for k in range(1, n_lab + 1):
-        if cell_boxes[k - 1] is None or pixel_boxes[k - 1] is None:
+        cr0, cr1, cc0, cc1 = cell_boxes[k]
+        if cr1 == 0 or pixel_boxes[k - 1] is None:  # absent label
             continue
-        crop = _grown(cell_boxes[k - 1], 2, labels.shape)
+        crop = _grown((slice(cr0, cr1), slice(cc0, cc1)), 2, labels.shape)
         known = None if faces is None else faces.get(k)
         top = _top_face(labels[crop] == k, crop, hm, hfill, params, noise, known)
         if top is None:
             continue
         h_top, band, top_mask, top_origin = top
-        pcrop = _grown(pixel_boxes[k - 1], 1, (hh, ww))
-        r0, c0 = pcrop[0].start, pcrop[1].start
-        own = pixel_label[pcrop] == k
-        hts = heights_img[pcrop]
-        member = _clean_member(own & (hts >= h_top - band))
+        pr, pc = _grown(pixel_boxes[k - 1], 1, (hh, ww))
+        r0, c0 = pr.start, pc.start
+        own, high = face_pixels(
+            pixel_label, heights_img, r0, pr.stop, c0, pc.stop, k, float(h_top - band)
+        )
+        member = _clean_member(high)
         uv, occluded = top_edge_points(member, own, (r0, c0), depth, heights_img, K, T, plane, tol)
         if len(uv) < 8:
             continue
         # The height map keeps the highest point per cell (biased up by noise): the object's
         # height is the median over its top-face pixels instead.
-        h_face = hts[member & own]
-        h_face = h_face[np.isfinite(h_face)]  # the nanmedian, at a third of its cost
-        if h_face.size:
-            h_top = float(np.median(h_face))
-        w = np.where(occluded, params.occluded_weight, 1.0)
-        uv, w = _even_subsample(uv, w, params.max_fit_points)
+        h_face = face_median(member, own, heights_img, r0, c0)
+        if np.isfinite(h_face):
+            h_top = float(h_face)
+        uv, w = even_subsample(
+            uv, occluded, float(params.occluded_weight), int(params.max_fit_points)
+        )
         todo.append((k, uv, w, h_top, top_mask, top_origin))
     fits = fit_superellipses(
         [t[1] for t in todo], [t[2] for t in todo], loss=params.fit_loss, f_scale=params.fit_scale
@@ -266,23 +280,13 @@ def _label_boxes(flat, lab, n, width):
     (<= 0: none). Only the labelled pixels are visited: ``scipy.ndimage.find_objects`` on the
     full 640x480 label image cost 0.8 ms, for a few thousand object pixels.
     """
-    out = [None] * int(n)
-    sel = (lab > 0) & (lab <= n)
-    if n == 0 or not sel.any():
-        return out
-    lab = lab[sel]
-    # Labels are few: the stable sort of 16-bit keys is a radix sort (8x faster than int32).
-    order = np.argsort(lab.astype(np.uint16) if n < 65536 else lab, kind="stable")
-    rows, cols = np.divmod(flat[sel][order], width)
-    lab = lab[order]
-    starts = np.flatnonzero(np.concatenate([[True], lab[1:] != lab[:-1]]))
-    r0, r1 = np.minimum.reduceat(rows, starts), np.maximum.reduceat(rows, starts) + 1
-    c0, c1 = np.minimum.reduceat(cols, starts), np.maximum.reduceat(cols, starts) + 1
-    for k, a, b, c, d in zip(
-        lab[starts].tolist(), r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist(), strict=True
-    ):
-        out[k - 1] = (slice(a, b), slice(c, d))
-    return out
+    from perception._objects_jit import pixel_boxes
+
+    if n == 0:
+        return []
+    return _boxes_as_slices(
+        pixel_boxes(np.asarray(flat, np.int64), np.asarray(lab), int(n), int(width))
+    )
 
 
 def _object_mask(label_image, box, k):
@@ -335,6 +339,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     """
     import cv2
 
+    from perception._heightmap_jit import cell_labels, median_spacing
     from perception._points_jit import scatter
 
     params = PerceptionParams() if params is None else params
@@ -351,14 +356,14 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
 
     t = time.perf_counter()
     origin = T[:3, 3]
-    plane = fit_shelf_plane(points, origin, params, np.random.default_rng(params.seed))
+    plane, heights = _fit_shelf_plane(points, origin, params, np.random.default_rng(params.seed))
     timings["plane"] = time.perf_counter() - t
     if plane is None:
         timings["total"] = time.perf_counter() - t_start
         return _empty(STATUS_NO_PLANE, None, 0, timings, shape, len(points), "no shelf plane")
 
     t = time.perf_counter()
-    keep, heights, _ = object_points(points, pixel, shape, plane, K, origin, params)
+    keep, heights, _ = object_points(points, pixel, shape, plane, K, origin, params, heights)
     label_image = np.full(shape[0] * shape[1], -1, np.int32)
     scatter(label_image, pixel, np.zeros((), np.int32))
     timings["filter"] = time.perf_counter() - t
@@ -380,13 +385,10 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     keep_idx = np.flatnonzero(keep)
     obj_pts = points.take(keep_idx, axis=0)
     uv = plane.to_plane(obj_pts)
-    hm = build_heightmap(uv, heights.take(keep_idx), params.resolution)
+    hm, cell = _build_heightmap_cells(uv, heights.take(keep_idx), params.resolution)
     # Point spacing on the top faces (range / f, over the cosine of incidence), in cells.
-    rays = minus_rows(obj_pts, origin)
-    rng_ = np.sqrt(np.einsum("ij,ij->i", rays, rays))
-    cos_inc = np.abs(rays @ plane.normal) / np.maximum(rng_, 1e-12)
     f = 0.5 * (K[0, 0] + K[1, 1])
-    spacing = float(np.median(rng_ / (f * np.maximum(cos_inc, 0.2)))) / params.resolution
+    spacing = median_spacing(obj_pts, origin, plane.normal, f) / params.resolution
     timings["heightmap"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -394,18 +396,14 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     timings["segment"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    rows, cols, inside = points_to_cells(hm, uv)
     # The opening trims a few sparse boundary cells; their points still belong to the object
     # next to them (losing them would shrink the outline), so look labels up in a map grown by
     # two cells into the background.
-    lookup = labels.astype(np.float32)
-    grown = cv2.dilate(lookup, np.ones((5, 5), np.uint8))
-    lookup = np.where(labels > 0, lookup, grown).astype(np.int32)
-    obj_label = np.zeros(len(uv), np.int32)
-    obj_label[inside] = lookup[rows[inside], cols[inside]]
+    grown = cv2.dilate(labels.astype(np.float32), np.ones((5, 5), np.uint8))
+    obj_label = cell_labels(labels, grown, cell)
     pixel_label = np.zeros(shape[0] * shape[1], np.int32)
     obj_pixel = pixel.take(keep_idx)
-    pixel_label[obj_pixel] = obj_label
+    scatter(pixel_label, obj_pixel, obj_label)
     pixel_label = pixel_label.reshape(shape)
     heights_img = np.full(shape[0] * shape[1], np.nan)
     scatter(heights_img, pixel, heights)

@@ -34,8 +34,10 @@ def _refine(points, normal, offset, threshold):
         Inliers among all points.
     sub_inl_r : ndarray
         Signed distances of the subset's inliers (for the noise estimate).
+    r : ndarray, shape (n,)
+        Signed distances of all points to the returned plane (``points @ normal + offset``).
     """
-    from perception._points_jit import rows_within
+    from perception._points_jit import count_within, rows_within
 
     step = max(1, int(np.ceil(len(points) / _REFINE_POINTS)))
     sub = points[::step]
@@ -52,9 +54,9 @@ def _refine(points, normal, offset, threshold):
     if n_inl >= 3:
         normal, offset = _tls(q, normal)
         r = points @ normal + offset
-        n_inl = int(np.count_nonzero(np.abs(r) < threshold))
+        n_inl = count_within(r, threshold)
     r_sub = r[::step]
-    return normal, offset, n_inl, r_sub[np.abs(r_sub) < threshold]
+    return normal, offset, n_inl, r_sub[np.abs(r_sub) < threshold], r
 
 
 def _tls(q, normal):
@@ -124,12 +126,18 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
     PlaneModel or None
         None if no admissible plane has at least 3 % of the points.
     """
+    return _fit_shelf_plane(points, camera_origin, params, rng)[0]
+
+
+def _fit_shelf_plane(points, camera_origin, params, rng=None):
+    """:func:`fit_shelf_plane`, also returning the points' heights above the plane (the
+    refinement's last residuals, ``plane.height(points)`` exactly; None without a plane)."""
     import open3d as o3d
 
     rng = np.random.default_rng(params.seed if rng is None else rng)
     n = len(points)
     if n < 50:
-        return None
+        return None, None
     up = None if params.up is None else np.asarray(params.up, float) / np.linalg.norm(params.up)
     pool = None  # indices of the points RANSAC samples from (None: all)
     if up is not None:
@@ -156,12 +164,12 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
     remaining = np.ones(len(sample), dtype=bool)
     for _ in range(_MAX_PLANES):
         if remaining.sum() < max(50, 0.03 * len(sample)):
-            return None
+            return None, None
         cand = sample[remaining]
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cand))
         model, inliers = _ransac(pcd, params)
         if inliers.size < max(50, 0.03 * len(sample)):
-            return None
+            return None, None
         normal = np.asarray(model[:3], float)
         scale = np.linalg.norm(normal)
         normal, offset = normal / scale, float(model[3]) / scale
@@ -173,8 +181,8 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         idx = np.flatnonzero(remaining)
         remaining[idx[inliers]] = False
     else:
-        return None
-    normal, offset, n_inl, r_in = _refine(points, normal, offset, params.plane_threshold)
+        return None, None
+    normal, offset, n_inl, r_in, heights = _refine(points, normal, offset, params.plane_threshold)
     # Robust noise level of the shelf points (MAD, on the refinement subset), used for the
     # object-height threshold.
     sigma = float(1.4826 * np.median(np.abs(r_in - np.median(r_in)))) if r_in.size else 0.0
@@ -184,7 +192,7 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
     e2 = np.cross(normal, e1)
     origin = -offset * normal
     tilt = 0.0 if up is None else float(np.degrees(np.arccos(np.clip(normal @ up, -1, 1))))
-    return PlaneModel(
+    plane = PlaneModel(
         normal=normal,
         offset=offset,
         origin=origin,
@@ -194,3 +202,4 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
         noise_sigma=sigma,
         tilt_deg=tilt,
     )
+    return plane, heights

@@ -1,8 +1,9 @@
 """Input validation, depth back-projection, and outlier removal on the organized cloud.
 
-Back-projection is plain NumPy: on a 640x480 frame it measured 2.9 ms against 6.0 ms for Open3D's
-``PointCloud.create_from_depth_image`` (same points to 1e-8 m), and it keeps the pixel index of
-every point, which the image-space masks and the sub-pixel outline extraction need.
+Back-projection is our own (compiled, :func:`perception._points_jit.backproject`), not Open3D's:
+as NumPy array operations it already measured 2.9 ms on a 640x480 frame against 6.0 ms for
+Open3D's ``PointCloud.create_from_depth_image`` (same points to 1e-8 m), and it keeps the pixel
+index of every point, which the image-space masks and the sub-pixel outline extraction need.
 """
 
 from __future__ import annotations
