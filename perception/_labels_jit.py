@@ -333,6 +333,33 @@ def components8(img):
 
 
 @numba.njit(cache=True)
+def _select(x, k):
+    """The ``k``-th smallest of ``x`` (0-based), partially sorting ``x`` in place so that
+    ``x[:k] <= x[k] <= x[k + 1:]`` (Hoare's selection, as ``np.partition``; its Numba
+    version took 10 s of the kernel's first compilation)."""
+    lo, hi = 0, x.shape[0] - 1
+    while lo < hi:
+        pivot = x[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while x[i] < pivot:
+                i += 1
+            while x[j] > pivot:
+                j -= 1
+            if i <= j:
+                x[i], x[j] = x[j], x[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return x[k]
+
+
+@numba.njit(cache=True)
 def top_faces(regions, hfill, valid, sizes, boxes, min_cells, band):
     """The per-segment top-band analysis of :func:`perception._segment._split_top_faces`:
     for each label with at least ``2 * min_cells`` cells and a valid cell, the 95th
@@ -376,8 +403,8 @@ def top_faces(regions, hfill, valid, sizes, boxes, min_cells, band):
         lo = int(np.floor(pos))
         hi = min(lo + 1, n_known - 1)
         # The two order statistics percentile_linear interpolates (exact values, any order).
-        vals = np.partition(buf[:n_known], lo)
-        v_lo = vals[lo]
+        vals = buf[:n_known]
+        v_lo = _select(vals, lo)
         v_hi = v_lo
         if hi > lo:
             v_hi = vals[hi]

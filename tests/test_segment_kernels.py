@@ -265,3 +265,20 @@ def test_top_face_analysis_equals_reference():
             np.testing.assert_array_equal(got[1][k][3], stats)
             n_faces += 1
     assert n_split > 5 and n_faces > 40
+
+
+def test_selection_equals_partition_with_ties():
+    from perception._labels_jit import _select
+
+    rng = np.random.default_rng(12)
+    for n in (1, 2, 3, 10, 101, 1000):
+        for ties in (False, True):
+            x = rng.normal(size=n).astype(np.float32)
+            if ties:
+                x = np.round(x * 2).astype(np.float32)  # a handful of distinct values
+            for k in {0, n // 2, (95 * (n - 1)) // 100, n - 1}:
+                y = x.copy()
+                v = _select(y, k)
+                assert v == np.partition(x, k)[k]
+                assert (y[:k] <= v).all() and (y[k + 1 :] >= v).all()
+                np.testing.assert_array_equal(np.sort(y), np.sort(x))  # a permutation
