@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One-time (idempotent) set-up on a fresh Debian machine: system libraries, a virtualenv in .venv,
-# and the package with every extra. Re-running is cheap: pip is skipped while pyproject.toml is
-# unchanged since the last successful install.
+# the package with every extra, and perception's compiled kernels. Re-running is cheap: pip is
+# skipped while pyproject.toml is unchanged since the last successful install, and the kernels
+# load from their cache (a few seconds; compiling them on a fresh clone takes about a minute).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,3 +25,5 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/python -m pip install -q -e ".[all]"
     echo "$want" > "$stamp"
 fi
+
+.venv/bin/python -m perception._warmup

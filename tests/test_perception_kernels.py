@@ -164,3 +164,30 @@ def test_compiled_count_within_equals_count_nonzero():
     r = np.random.default_rng(17).normal(0, 0.01, 5000)
     r[:3] = (0.004, -0.004, np.nan)  # on the threshold (outside) and not a number (outside)
     assert count_within(r, 0.004) == np.count_nonzero(np.abs(r) < 0.004) > 0
+
+
+def test_warm_up_readies_the_kernels_of_the_default_path():
+    """``python -m perception._warmup`` (run by scripts/setup.sh) must reach the kernels an
+    episode uses, or the first episode would report their compilation as perception time.
+    Checked in a fresh process: here the other tests have loaded them already."""
+    import subprocess
+    import sys
+
+    check = """
+from perception import _fit_jit, _heightmap_jit, _labels_jit, _lm_jit, _objects_jit
+from perception import _points_jit, _segment_jit, _tree_jit
+from perception._warmup import warm_up
+
+kernels = [
+    _points_jit.backproject, _points_jit.neighbour_means, _heightmap_jit.cell_maxima,
+    _segment_jit.jump_core_fused, _labels_jit.top_faces, _labels_jit.nearest_regions_near,
+    _tree_jit._tree_kernel, _objects_jit.edge_pairs, _objects_jit.even_subsample,
+    _lm_jit.fit_batch, _fit_jit.quality_terms,
+]
+assert not any(k.signatures for k in kernels)
+assert warm_up() > 0.0
+missing = [k.py_func.__name__ for k in kernels if not k.signatures]
+assert not missing, missing
+"""
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
