@@ -120,3 +120,18 @@ def scene54_render():
         shelf_upper=SCENE54_SHELF[1],
     )
     return prisms, depth
+
+
+def scene54_noisy_frames():
+    """Scene 54's clean depth and a noisy copy (sigma 2 mm, 3 % dropout), with its camera and
+    the benchmark's parameters (the shelf's region of interest)."""
+    from perception._cli import ROI_MARGIN
+    from perception._synthetic import add_depth_noise
+    from perception._types import PerceptionParams
+
+    _prisms, depth = scene54_render()
+    noisy = add_depth_noise(depth, 0.002, 0.03, np.random.default_rng(5))
+    (x0, y0), (x1, y1) = SCENE54_SHELF
+    m = ROI_MARGIN
+    params = PerceptionParams(roi=((x0 + m, y0 + m), (x1 - m, y1 - m)))
+    return [depth, noisy], SCENE54_K, SCENE54_T, params

@@ -9,6 +9,7 @@ from perception._pipeline import _label_boxes, _object_mask
 from perception._quality import _boundaries, _boundary
 from perception._types import PlaneModel
 from retrieval.geometry import Superellipse
+from tests._fixtures_perception import scene54_noisy_frames
 
 
 def _shapes():
@@ -194,20 +195,6 @@ def test_compiled_point_loops_equal_their_array_versions():
         assert np.isinf(got).all() if m == 1 else np.isinf(got).any() and np.isfinite(got).any()
 
 
-def _scene54_noisy():
-    from perception._cli import ROI_MARGIN
-    from perception._synthetic import add_depth_noise
-    from perception._types import PerceptionParams
-    from tests._fixtures_perception import SCENE54_K, SCENE54_SHELF, SCENE54_T, scene54_render
-
-    _prisms, depth = scene54_render()
-    noisy = add_depth_noise(depth, 0.002, 0.03, np.random.default_rng(5))
-    (x0, y0), (x1, y1) = SCENE54_SHELF
-    m = ROI_MARGIN
-    params = PerceptionParams(roi=((x0 + m, y0 + m), (x1 - m, y1 - m)))
-    return [depth, noisy], SCENE54_K, SCENE54_T, params
-
-
 def test_compiled_edge_pairs_equal_array_version(monkeypatch):
     """The compiled outline pairs are the array version's, pair for pair, on a cluttered
     frame with occlusions, side walls, noise and dropout."""
@@ -218,7 +205,7 @@ def test_compiled_edge_pairs_equal_array_version(monkeypatch):
     calls = []
     real = pl.top_edge_points
     monkeypatch.setattr(pl, "top_edge_points", lambda *a: (calls.append(a), real(*a))[1])
-    depths, K, T, params = _scene54_noisy()
+    depths, K, T, params = scene54_noisy_frames()
     for depth in depths:
         perceive(depth, K, T, params=params)
     assert len(calls) >= 16
@@ -283,7 +270,7 @@ def test_top_faces_reused_from_segmentation_equal_fresh_analysis(monkeypatch):
         return got
 
     monkeypatch.setattr(pl, "_top_face", checked)
-    depths, K, T, params = _scene54_noisy()
+    depths, K, T, params = scene54_noisy_frames()
     for depth in depths:
         perceive(depth, K, T, params=params)
     from tests._fixtures_perception import K as K0

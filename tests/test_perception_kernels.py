@@ -191,3 +191,28 @@ assert not missing, missing
 """
     out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_fit_objects_without_precomputed_boxes_and_faces_gives_the_same_fits(monkeypatch):
+    """``fit_objects`` called as a user would, without the image boxes and top faces that
+    ``perceive`` hands over, finds them itself: same objects, same numbers."""
+    import perception._pipeline as pl
+    from perception import perceive
+    from tests._fixtures_perception import scene54_noisy_frames
+
+    calls = []
+    real = pl.fit_objects
+    monkeypatch.setattr(pl, "fit_objects", lambda *a: (calls.append(a), real(*a))[1])
+    depths, K, T, params = scene54_noisy_frames()
+    for depth in depths:
+        perceive(depth, K, T, params=params)
+    assert len(calls) == 2
+    for args in calls:
+        assert args[-1] and args[-2]  # perceive passed faces and boxes
+        want = real(*args)
+        got = real(*args[:-2])
+        assert len(got) == len(want) >= 8
+        for g, w in zip(got, want, strict=True):
+            assert g[0] == w[0] and g[1] == w[1] and g[2] == w[2] and g[3] == w[3]
+            np.testing.assert_array_equal(g[4], w[4])
+            np.testing.assert_array_equal(g[5], w[5])
