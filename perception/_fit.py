@@ -384,10 +384,7 @@ def fit_superellipses(
     list of SEResult
     """
     n_obj = len(point_sets)
-    if weight_sets is None:
-        weight_sets = [None] * n_obj
-    if len(weight_sets) != n_obj:
-        raise ValueError("point_sets and weight_sets differ in length")
+    weight_sets = _weight_sets(point_sets, weight_sets)
     if n_obj == 0:
         return []
     if loss not in _LOSS_CODES:
@@ -461,6 +458,15 @@ def fit_superellipses(
     return out
 
 
+def _weight_sets(point_sets, weight_sets):
+    """``weight_sets`` as a list as long as ``point_sets`` (None: no weights)."""
+    if weight_sets is None:
+        return [None] * len(point_sets)
+    if len(weight_sets) != len(point_sets):
+        raise ValueError("point_sets and weight_sets differ in length")
+    return weight_sets
+
+
 def _fit_superellipses_numpy(
     point_sets, weight_sets=None, *, loss="soft_l1", f_scale=0.0015, max_nfev=50, accept_rms=0.0012
 ):
@@ -469,10 +475,7 @@ def _fit_superellipses_numpy(
     (the reference of the compiled driver; also the path of outlines of fewer than
     ``_MIN_COMPILED`` clean points)."""
     n_obj = len(point_sets)
-    if weight_sets is None:
-        weight_sets = [None] * n_obj
-    if len(weight_sets) != n_obj:
-        raise ValueError("point_sets and weight_sets differ in length")
+    weight_sets = _weight_sets(point_sets, weight_sets)
     if n_obj == 0:
         return []
     clean = [_clean(p, w) for p, w in zip(point_sets, weight_sets, strict=True)]

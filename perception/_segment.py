@@ -328,7 +328,8 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     regions, faces, all_counts = _top_faces_fast(
         regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
     )
-    return _relabel(regions, hfill, n_dropped, faces, all_counts, min_cells)
+    lut, n_small, faces = _relabelling(regions, faces, all_counts, min_cells)
+    return kj.relabel(regions, lut), hfill, n_dropped + n_small, faces
 
 
 _REACH = 4  # cells: the free cells' neighbourhood the nearest-region fill looks at first
@@ -374,10 +375,12 @@ def _top_faces_fast(regions, hfill, valid, min_cells, band):
     return regions, faces, sizes
 
 
-def _relabel(regions, hfill, n_dropped, faces, all_counts, min_cells):
-    """Segments relabelled 1..K, dropping tiny ones (counted)."""
-    from perception import _segment_jit as kj
+def _relabelling(regions, faces, all_counts, min_cells):
+    """The look-up table that relabels the segments 1..K, dropping those below
+    ``min_cells``; the number dropped; the faces under their new labels.
 
+    ``all_counts``: cells per label of ``regions`` when known (else counted here).
+    """
     # Label counts by bincount (np.unique sorts every labelled cell).
     if all_counts is None:
         all_counts = np.bincount(regions.ravel())
@@ -385,11 +388,10 @@ def _relabel(regions, hfill, n_dropped, faces, all_counts, min_cells):
     ids = ids[ids > 0]
     counts = all_counts[ids]
     keep = ids[counts >= min_cells]
-    n_dropped += int(np.sum(counts < min_cells))
     lut = np.zeros(all_counts.size, np.int32)  # the counts run to the largest label
     lut[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
     faces = {int(lut[k]): f for k, f in faces.items() if lut[k] > 0}
-    return kj.relabel(regions, lut), hfill, n_dropped, faces
+    return lut, int(np.sum(counts < min_cells)), faces
 
 
 def _segment_faces_opencv(hm, params, spacing_cells=1.0, noise_sigma=0.0):
@@ -481,15 +483,5 @@ def _segment_faces_opencv(hm, params, spacing_cells=1.0, noise_sigma=0.0):
         regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
     )
     # Relabel 1..K, dropping tiny segments.
-    # Label counts by bincount (np.unique sorts every labelled cell).
-    if all_counts is None:
-        all_counts = np.bincount(regions.ravel())
-    ids = np.flatnonzero(all_counts)
-    ids = ids[ids > 0]
-    counts = all_counts[ids]
-    keep = ids[counts >= min_cells]
-    n_dropped += int(np.sum(counts < min_cells))
-    lut = np.zeros(int(regions.max()) + 1, np.int32)
-    lut[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
-    faces = {int(lut[k]): f for k, f in faces.items() if lut[k] > 0}
-    return lut[regions], hfill, n_dropped, faces
+    lut, n_small, faces = _relabelling(regions, faces, all_counts, min_cells)
+    return lut[regions], hfill, n_dropped + n_small, faces
