@@ -104,7 +104,7 @@ def test_bounds_are_tight():
     [
         (dict(a=-1, b=1, eps=1), "axes"),
         (dict(a=1, b=float("nan"), eps=1), "axes"),
-        (dict(a=1, b=1, eps=2.0), "eps"),
+        (dict(a=1, b=1, eps=2.0 + 1e-9), "eps"),
         (dict(a=1, b=1, eps=0.0), "eps"),
         (dict(a=1, b=1, eps=1, center=(0, 0, 0)), "center"),
     ],

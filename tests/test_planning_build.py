@@ -103,7 +103,7 @@ def _field_for(scn):
 # -- geometry kernels -----------------------------------------------------------------------
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("seed", range(4))
-def test_columnwise_gauge_kernels_are_bit_identical_to_axis_reductions(dim, seed):
+def test_columnwise_gauge_kernels_agree_with_axis_reductions(dim, seed):
     rng = np.random.default_rng(seed)
     shape = [(50, dim), (3, 20, dim)][seed % 2]
     t = rng.standard_normal(shape) * 10.0 ** rng.uniform(-6, 6, shape)
@@ -115,7 +115,10 @@ def test_columnwise_gauge_kernels_are_bit_identical_to_axis_reductions(dim, seed
     assert np.array_equal(sqm.gauge_local(t, eps), _ref_gauge(t, eps))
     h, y = sqm.support_local(t, eps)
     h0, y0 = _ref_support(t, eps)
-    assert np.array_equal(h, h0) and np.array_equal(y, y0)
+    assert np.array_equal(h, h0)
+    # The maximizer is computed in a form that stays inside the body up to eps = 2; it agrees
+    # with the axis-reduction formula to round-off (normalized coordinates, |y| <= 1).
+    np.testing.assert_allclose(y, y0, rtol=1e-12, atol=1e-13)
 
 
 def test_sample_boundaries_equals_per_shape_sampling_with_shared_exponents():

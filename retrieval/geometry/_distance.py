@@ -17,6 +17,7 @@ from itertools import combinations
 import numpy as np
 
 from retrieval.errors import ValidationError
+from retrieval.geometry._superquadric import dual_exponent
 
 __all__ = [
     "SQArray",
@@ -338,7 +339,8 @@ class _Support:
     Rows are stacked in one ``(f, m)`` array (rotation entries, semi-axes, centre, the dual
     exponents) so that dropping converged rows is one indexing operation. Exponents shared
     by all rows are kept as Python floats: NumPy's scalar power has fast paths (squares,
-    square roots) that an exponent array does not.
+    square roots) that an exponent array does not. A dual exponent is ``inf`` for ``eps = 2``
+    (the diamond's max-norm support); :func:`_dual_cols` is exact there.
     """
 
     def __init__(self, data, d, q, point=False):
@@ -349,8 +351,8 @@ class _Support:
         n, d = S.center.shape
         rot = S.rotation.reshape(n, d * d)
         data = np.concatenate([rot, S.axes, S.center], axis=1).T.copy()
-        q1 = 2.0 / (2.0 - S.eps[:, 0])
-        qs = [q1] if d == 2 else [q1, 2.0 / (2.0 - S.eps[:, 1])]
+        q1 = dual_exponent(S.eps[:, 0])
+        qs = [q1] if d == 2 else [q1, dual_exponent(S.eps[:, 1])]
         q = []
         for qk in qs:
             if n and np.all(qk == qk[0]):
@@ -432,14 +434,21 @@ class _Support:
 
 def _dual_cols(w, q, qm1, qinv, norm=False):
     """Maximizer over the unit lp ball of ``y . w`` for 2-row columns ``w`` (2, m), as in
-    ``_superquadric._dual_point`` (max-scaled so that large exponents neither over- nor
-    underflow); with ``norm`` also the dual norm (m,)."""
+    ``_superquadric._dual_cols`` (max-scaled so that large exponents neither over- nor
+    underflow); with ``norm`` also the dual norm (m,).
+
+    ``y = sign(w) t^(q-1) S^(1/q - 1)`` with ``t = |w| / max|w|`` and ``S = t0^q + t1^q`` in
+    ``[1, 2]``: no power of a number within round-off of 1 to a huge exponent, so ``eps`` near 2
+    stays accurate and ``q = inf`` (``eps = 2``, ``qm1 = inf``, ``qinv = 0``) gives a vertex, or
+    on a tie the edge midpoint, never the outside point ``(1, 1)``.
+    """
     a = np.abs(w)
     mx = np.maximum(a[0], a[1])
     t = a / np.where(mx > 0, mx, 1.0)
     tq = t**q
-    s = (tq[0] + tq[1]) ** qinv
-    y = np.copysign((t / np.where(s > 0, s, 1.0)) ** qm1, w)
+    S = tq[0] + tq[1]
+    s = S**qinv
+    y = np.copysign(t**qm1 * (s / np.where(S > 0, S, 1.0)), w)
     if norm:
         return y, mx * s
     return y

@@ -8,8 +8,10 @@ Conventions (paper, section II):
 Everything here is computed through the *gauge* ``N`` (a nested lp-norm of ``x / a``, positively
 homogeneous of degree one, ``N = 1`` on the boundary, ``F = N^(2/e1) - 1``). The gauge never
 overflows, its dual norm is the closed-form support function used by the distance code, and its
-gradient gives the normals. Supported exponents: ``0 < eps < 2`` (the convex superquadrics);
-accuracy is tested on ``[0.05, 1.9]``.
+gradient gives the normals. Supported exponents: ``0 < eps <= 2`` (the convex superquadrics;
+``eps = 2`` is the diamond ``|x/a| + |y/b| <= 1``, in 3D the octahedron-like body, whose dual
+exponent ``q = 2 / (2 - eps)`` is infinite: its support function is a max-norm, see
+:func:`dual_exponent`); accuracy is tested on ``[0.05, 2]``.
 """
 
 from __future__ import annotations
@@ -29,10 +31,13 @@ __all__ = [
     "sq_from_dict",
     "gauge_local",
     "support_local",
+    "dual_exponent",
     "EPS_MIN",
     "EPS_MAX",
 ]
 
+# Exponents in (EPS_MIN, EPS_MAX]: 0 is the (non-strictly convex) box limit, which the gauge
+# cannot represent (p = 2 / eps infinite); 2 is the diamond, still convex and handled exactly.
 EPS_MIN = 0.0
 EPS_MAX = 2.0
 # F saturates here instead of overflowing: exp(700) ~ 1e304 is still a finite float64.
@@ -102,16 +107,55 @@ def gauge_local(t, eps):
     return _lp_cols([r, t[..., 2]], p1)
 
 
+def dual_exponent(eps):
+    """Dual exponent ``q = 2 / (2 - eps)`` of the support function, ``inf`` at ``eps = 2``.
+
+    Parameters
+    ----------
+    eps : array-like, shape (...)
+
+    Returns
+    -------
+    q : ndarray, shape (...)
+        In ``(1, inf]``; ``inf`` (the max-norm) exactly where ``eps == 2``, without a
+        division warning.
+    """
+    e = np.asarray(eps, dtype=float)
+    with np.errstate(divide="ignore"):
+        return 2.0 / (2.0 - e)
+
+
 def _dual_cols(cols, q):
     """Maximizer over the unit lp ball of ``y . w`` (p = q / (q - 1)), as columns, with the
-    dual norm (``w`` given by its coordinate columns, ``q`` without the axis)."""
+    dual norm (``w`` given by its coordinate columns, ``q`` without the axis, in ``(1, inf]``).
+
+    With ``t = |w| / max|w|`` and ``S = sum t^q`` (in ``[1, d]``) the maximizer is
+    ``sign(w) t^(q-1) S^(1/q - 1)``. This form, not the textbook ``(t / ||t||_q)^(q-1)``, is used
+    because the latter raises a number within round-off of 1 to the power ``q - 1``: for
+    ``eps`` near 2 (``q`` ~ 1e12) that amplifies one ulp into a visible error, and at ``q = inf``
+    it puts the maximizer of a tie outside the body (``(1, 1)`` instead of the edge midpoint
+    ``(1/2, 1/2)``). Here every power is of a number in ``[0, 1]`` or ``[1, d]`` with a bounded
+    exponent, so the result is accurate for every ``q`` and at ``q = inf`` is a vertex, or the
+    midpoint of the maximal face on ties (both are maximizers).
+    """
     if all(np.ndim(c) == 0 for c in cols):
         y, n = _dual_cols([np.reshape(c, 1) for c in cols], np.reshape(q, 1))
         return [v[0] for v in y], n[0]
-    n = _lp_cols(cols, q)
-    safe = np.where(n > 0, n, 1.0)
+    q = np.asarray(q, float)
+    a = [np.abs(c) for c in cols]
+    m = a[0]
+    for c in a[1:]:
+        m = np.maximum(m, c)
+    safe = np.where(m > 0, m, 1.0)
+    t = [c / safe for c in a]
+    S = t[0] ** q
+    for c in t[1:]:
+        S = S + c**q
+    s = S ** (1.0 / q)
+    # S^(1/q - 1) as s / S: one division instead of a second power (S = 0 only for w = 0).
+    f = s / np.where(S > 0, S, 1.0)
     e = q - 1.0
-    return [np.sign(c) * (np.abs(c) / safe) ** e for c in cols], n
+    return [np.sign(c) * (tc**e * f) for c, tc in zip(cols, t, strict=True)], m * s
 
 
 def _dual_point(w, q):
@@ -124,7 +168,8 @@ def support_local(w, eps):
     """Support of the unit-gauge body in direction ``w`` (already scaled by the semi-axes).
 
     For a body ``{x : N(x / a) <= 1}`` the support function is ``h(u) = N*(a * u)`` with ``N*`` the
-    dual nested norm (exponents ``q = 2 / (2 - eps)``); call this with ``w = a * u``.
+    dual nested norm (exponents ``q = 2 / (2 - eps)``, see :func:`dual_exponent`; ``q = inf``, the
+    max-norm, at ``eps = 2``); call this with ``w = a * u``.
 
     Parameters
     ----------
@@ -140,11 +185,11 @@ def support_local(w, eps):
     """
     eps = np.asarray(eps, dtype=float)
     w = np.asarray(w)
-    q1 = 2.0 / (2.0 - eps[..., 0])
+    q1 = dual_exponent(eps[..., 0])
     if w.shape[-1] == 2:
         y, h = _dual_cols([w[..., 0], w[..., 1]], q1)
         return h, np.stack(np.broadcast_arrays(*y), -1)
-    q2 = 2.0 / (2.0 - eps[..., 1])
+    q2 = dual_exponent(eps[..., 1])
     (yx, yy), r = _dual_cols([w[..., 0], w[..., 1]], q2)
     (yr, yz), h = _dual_cols([r, w[..., 2]], q1)
     y = np.stack(np.broadcast_arrays(yx * yr, yy * yr, yz), -1)
@@ -152,7 +197,12 @@ def support_local(w, eps):
 
 
 def _gauge_gradient_local(t, eps):
-    """Gradient of the gauge with respect to ``t``; shape (..., d)."""
+    """Gradient of the gauge with respect to ``t``; shape (..., d).
+
+    At ``eps = 2`` (p = 1) the exponent ``p - 1`` is 0 and the formula gives ``sign(t)``
+    (``0 ** 0 == 1`` times ``sign(0) == 0``): the constant normal of a diamond's edge, and at a
+    vertex one valid subgradient (the axis direction). No special case is needed.
+    """
     eps = np.asarray(eps, dtype=float)
     t = np.asarray(t)
     if t.ndim == 1 and eps.ndim == 1:
@@ -192,19 +242,48 @@ def _check_points(points, dim, name="points"):
 _REAL = (float, int, np.floating, np.integer)
 
 
+def _is_real(v):
+    """A real scalar that is not a boolean (``True`` is an ``int`` to Python, not a length)."""
+    return isinstance(v, _REAL) and not isinstance(v, bool)
+
+
 def _reals(values):
     """A flat tuple or list of real scalars as Python floats, else None.
 
     The common case of the checks below, done without NumPy: perception builds two shapes per
     fitted object, and the array checks cost about 30 us per shape.
     """
-    if isinstance(values, (tuple, list)) and all(isinstance(v, _REAL) for v in values):
+    if isinstance(values, (tuple, list)) and all(_is_real(v) for v in values):
         return tuple(float(v) for v in values)
     return None
 
 
+def _flat_items(values):
+    """The scalars of nested lists/tuples (arrays are left whole)."""
+    for v in values:
+        if isinstance(v, (list, tuple)):
+            yield from _flat_items(v)
+        else:
+            yield v
+
+
+def _numbers(name, values, what):
+    """``values`` as a float array; booleans, strings and other non-numbers are refused
+    (``np.asarray(..., float)`` would silently turn ``True`` into 1.0 and ``"0.1"`` into 0.1,
+    and ``np.asarray([True, 1.0])`` is already a float array)."""
+    if isinstance(values, (list, tuple)) and not all(
+        _is_real(v) or (isinstance(v, np.ndarray) and v.dtype.kind in "iuf")
+        for v in _flat_items(values)
+    ):
+        raise ValidationError(name, values, f"{what} must be numbers")
+    raw = np.asarray(values)
+    if raw.dtype.kind not in "iuf":
+        raise ValidationError(name, values, f"{what} must be numbers")
+    return raw.astype(float)
+
+
 def _check_positive(name, values):
-    arr = np.asarray(values, dtype=float)
+    arr = _numbers(name, values, "semi-axes")
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise ValidationError(name, values, "semi-axes must be finite and > 0")
     return arr
@@ -219,12 +298,17 @@ def _positive_floats(name, values):
 
 
 def _check_eps(name, value):
+    if not _is_real(value) and not (
+        isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf"
+    ):
+        raise ValidationError(name, value, "shape exponent must be a number in (0, 2]")
     v = float(value)
-    if not math.isfinite(v) or not (EPS_MIN < v < EPS_MAX):
+    if not math.isfinite(v) or not (EPS_MIN < v <= EPS_MAX):
         raise ValidationError(
             name,
             value,
-            "shape exponent must satisfy 0 < eps < 2 (convex superquadrics; tested on [0.05, 1.9])",
+            "shape exponent must satisfy 0 < eps <= 2 (convex superquadrics, 2: the diamond; "
+            "tested on [0.05, 2])",
         )
     return v
 
@@ -233,7 +317,7 @@ def _finite(name, values, size):
     vals = _reals(values)
     if vals is not None and len(vals) == size and all(math.isfinite(v) for v in vals):
         return vals
-    arr = np.asarray(values, dtype=float).reshape(-1)
+    arr = _numbers(name, values, "coordinates").reshape(-1)
     if arr.size != size or not np.all(np.isfinite(arr)):
         raise ValidationError(name, values, f"expected {size} finite numbers")
     return tuple(float(v) for v in arr)
@@ -436,7 +520,7 @@ class Superellipse(_SQMixin):
     a, b : float
         Semi-axes along the local x and y axes (> 0).
     eps : float
-        Shape exponent, ``0 < eps < 2`` (1: ellipse, -> 0: rectangle, -> 2: diamond).
+        Shape exponent, ``0 < eps <= 2`` (1: ellipse, -> 0: rectangle, 2: diamond).
     center : tuple of 2 floats
     theta : float
         Rotation of the local frame (radians, counter-clockwise).
@@ -538,7 +622,8 @@ class Superquadric(_SQMixin):
     axes : tuple of 3 floats
         Semi-axes ``(a1, a2, a3)`` along local x, y, z (> 0).
     eps1, eps2 : float
-        Shape exponents in ``(0, 2)``: ``eps1`` shapes the z profile, ``eps2`` the xy section.
+        Shape exponents in ``(0, 2]``: ``eps1`` shapes the z profile, ``eps2`` the xy section
+        (2: a diamond profile or section; both 2: the octahedron ``|x/a1|+|y/a2|+|z/a3| <= 1``).
     center : tuple of 3 floats
     quaternion : tuple of 4 floats
         Scalar-last ``(qx, qy, qz, qw)``; normalized on construction.
@@ -552,7 +637,7 @@ class Superquadric(_SQMixin):
     dim: int = field(default=3, init=False, repr=False)
 
     def __post_init__(self):
-        ax = _check_positive("axes", np.asarray(self.semi_axes, float).reshape(-1))
+        ax = _check_positive("axes", self.semi_axes).reshape(-1)
         if ax.size != 3:
             raise ValidationError("axes", self.semi_axes, "a superquadric needs 3 semi-axes")
         object.__setattr__(self, "semi_axes", tuple(float(v) for v in ax))
@@ -563,7 +648,12 @@ class Superquadric(_SQMixin):
         nq = np.linalg.norm(q)
         if nq < 1e-9:
             raise ValidationError("quaternion", self.quaternion, "must be non-zero")
-        object.__setattr__(self, "quaternion", tuple(float(v) for v in q / nq))
+        # Idempotent: a quaternion already unit to round-off is kept bit for bit, so that
+        # to_dict -> from_dict round trips are exact (dividing again by a norm of 1 - 1e-16
+        # would move the last bits on every load).
+        if abs(nq - 1.0) > 4.0 * np.finfo(float).eps:
+            q = q / nq
+        object.__setattr__(self, "quaternion", tuple(float(v) for v in q))
 
     @classmethod
     def from_matrix(cls, axes, eps1, eps2, center, R):

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from retrieval.geometry._superquadric import _lp_cols
+from retrieval.geometry._superquadric import _lp_cols, dual_exponent
 
 __all__ = ["body_samples_near", "points_near", "plane_bound"]
 
@@ -136,7 +136,7 @@ def plane_bound(A, lc, o):
     the columns (obstacle indices)."""
     r = np.sqrt(sum(c * c for c in lc))
     ws = [A.axes[o, j] * c for j, c in enumerate(lc)]
-    q = 2.0 / (2.0 - A.eps[o])
+    q = dual_exponent(A.eps[o])
     if len(lc) == 2:
         h = _lp_cols(ws, q[..., 0])
     else:
