@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     "episode": "retrieval.episode._cli",
     "plot": "retrieval.episode._cli_plot",
     "batch": "retrieval.episode._cli_batch",
+    "fly": "retrieval.episode._cli_fly",
 }
 
 

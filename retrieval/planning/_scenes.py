@@ -243,6 +243,25 @@ def common_3d():
     )
 
 
+def blocked_pillars_3d():
+    """``pillars-3d`` with every gap (0.30, 0.35, 0.30 m) narrower than the drone's 0.4 m
+    minor axis: the 3D scene built to fail (``meta["expect"] == "failure"``)."""
+    hx, hz, cz = 1.0, 5.0, 4.0
+    spans = [(-1.0, 2.85), (3.15, 5.825), (6.175, 8.85), (9.15, 13.0)]
+    obs = tuple(_box3((10.0, 0.5 * (a + b), cz), (hx, 0.5 * (b - a), hz)) for a, b in spans)
+    return Scenario(
+        "blocked-pillars-3d",
+        3,
+        (0.0, 0.0, 0.0),
+        (20.0, 12.0, 8.0),
+        DRONE_3D,
+        (3.0, 6.0, 4.0, 0.0, 0.0, 0.0, 1.0),
+        (17.0, 6.0, 4.0),
+        obs,
+        {"units": "m", "expect": "failure", "gaps_m": [0.3, 0.35, 0.3]},
+    )
+
+
 BUILTIN_SCENARIOS = {
     "paper-narrow-2d": paper_narrow_2d,
     "t-block-2d": t_block_2d,
@@ -253,6 +272,7 @@ BUILTIN_SCENARIOS = {
     "trap-3d": trap_3d,
     "complex-3d": complex_3d,
     "common-3d": common_3d,
+    "blocked-pillars-3d": blocked_pillars_3d,
 }
 
 
