@@ -260,3 +260,60 @@ SHELF_T_JUNCTION = {
         },
     ],
 }
+
+
+# -- hard scenes for the complete stage ------------------------------------------------------
+def _box(cx, cy, a, b, theta=0.0, eps=0.1):
+    return {"shape": "superellipse", "a": a, "b": b, "eps": eps, "center": [cx, cy], "theta": theta}
+
+
+def scene_2d(obstacles, start, goal, robot=(0.12, 0.02, 1.0), name="hard"):
+    """A 1 x 1 m 2D scenario from obstacle dicts and a robot ``(a, b, eps)``."""
+    return Scenario.from_dict(
+        {
+            "format_version": 1,
+            "name": name,
+            "dim": 2,
+            "workspace": {"lower": [0.0, 0.0], "upper": [1.0, 1.0]},
+            "robot": {"shape": "superellipse", "a": robot[0], "b": robot[1], "eps": robot[2]},
+            "start": list(start),
+            "goal": list(goal),
+            "obstacles": list(obstacles),
+        }
+    )
+
+
+def side_gap_pocket(gap):
+    """The robot (240 x 40 mm) stands upright in a closed 80 mm wide pocket whose only exit is a
+    ``gap``-high window in its right wall: it cannot turn inside the pocket, and the window is
+    lower than the robot is long, so it must leave tilted while it turns (a piano mover's
+    move). The roadmap's "long axis along the edge" rule has no such motion."""
+    y0, y1 = 0.47 - gap / 2, 0.47 + gap / 2
+    obstacles = [
+        _box(0.45, 0.5, 0.01, 0.21),
+        _box(0.5, 0.72, 0.06, 0.01),
+        _box(0.5, 0.28, 0.06, 0.01),
+        _box(0.55, (y1 + 0.71) / 2, 0.01, (0.71 - y1) / 2),
+        _box(0.55, (0.29 + y0) / 2, 0.01, (y0 - 0.29) / 2),
+    ]
+    return scene_2d(obstacles, [0.5, 0.5, np.pi / 2], [0.8, 0.5, np.pi / 2], name="side-gap")
+
+
+def goal_touching_scene():
+    """The goal pose's body touches an obstacle: certified distance 0 (GJK's upper bound is
+    3e-10 m, its lower bound 0); the obstacle was moved onto the body along the normal."""
+    obstacle = {
+        "shape": "superellipse",
+        "a": 0.05,
+        "b": 0.02,
+        "eps": 0.4,
+        "center": [0.7353489116801224, 0.5544580118491498],
+        "theta": 1.0,
+    }
+    return scene_2d([obstacle], [0.2, 0.5, 0.0], [0.6, 0.5, 0.3], robot=(0.1, 0.03, 0.7))
+
+
+def wall_touching_start_scene():
+    """A 0.1 x 0.03 m robot centred 0.1 m from the wall x = 0 of an empty 1 x 1 m workspace,
+    its long axis along the wall's normal: the body touches the wall."""
+    return scene_2d([], [0.1, 0.5, 0.0], [0.6, 0.5, 0.0], robot=(0.1, 0.03, 1.0), name="wall")

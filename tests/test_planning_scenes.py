@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from retrieval.planning import BUILTIN_SCENARIOS, REASONS, builtin_scenario, plan
-from retrieval.validation import check_path
+from retrieval.validation import check_path, densify
 from tests._fixtures_planning import independent_check_2d
 
 SCENES_2D = ["paper-narrow-2d", "t-block-2d", "u-block-2d", "maze-2d"]
@@ -54,7 +54,7 @@ def test_pillars_drone_tilts_through_the_one_passable_gap(plans):
     p = plans("pillars-3d")
     assert p.ok, p.message
     scn = p.scenario
-    P = p.poses
+    P = densify(p.poses, 3, 0.05, 0.05)  # the path as flown, not just its vertices
     # Inside the pillar slab (x within the pillars' 9..11 m) the centre is in the 0.8 m gap
     # between pillars 1 and 2 (y in 5.6..6.4) ...
     inside = (P[:, 0] > 9.2) & (P[:, 0] < 10.8)
@@ -78,23 +78,29 @@ def test_u_block_start_inside_succeeds(plans):
     assert [0, 1, 2] in p.diagram.clusters
 
 
-def test_maze_obstacle_cells_succeed_where_cluster_cells_fail(plans):
+def test_maze_cluster_cells_roadmap_fails_and_the_complete_stage_solves_it(plans):
     ours = plans("maze-2d")
     assert ours.ok, ours.message
+    assert ours.details["stage"] == "roadmap"
     paper = plans("maze-2d", cluster_cells="cluster")
     # The paper's construction: merged walls form two non-convex clusters; their two cells'
-    # shared boundary does not follow the corridors, so no roadmap route exists.
+    # shared boundary does not follow the corridors, so no roadmap route exists. The lattice
+    # stage behind the roadmap finds the path anyway.
     assert len(paper.diagram.clusters) == 2
-    assert paper.status == "failure" and paper.reason in REASONS
+    assert paper.details["roadmap_failure"]["reason"] in REASONS
+    assert paper.ok and paper.details["stage"] == "lattice"
+    assert check_path(paper.scenario, paper.poses).ok
 
 
-def test_blocked_gap_is_a_typed_failure_naming_the_gap(plans):
+def test_blocked_gap_is_a_certified_failure_naming_the_gap(plans):
     p = plans("blocked-gap-2d")
     assert p.status == "failure"
     assert p.reason == "passage_too_narrow"
-    assert "obstacles 0 and 1" in p.message
-    assert "15.0 mm" in p.message and "20.0 mm" in p.message
-    gaps = p.details["gaps"]
+    assert p.details["stage"] == "certificate"
+    cert = p.details["certificate"]
+    assert cert["obstacles"] == [0, 1]
+    assert "obstacles 0, 1" in p.message and "20.0 mm" in p.message
+    gaps = cert["gaps"]
     assert gaps and abs(gaps[0]["width"] - 0.015) < 5e-4
 
 

@@ -7,12 +7,10 @@ path with one implementation (:func:`score`, on :func:`retrieval.validation.chec
 numbers. Heavy imports (ompl, pygad, tqdm) happen inside the planners and the runner.
 """
 
-from retrieval.benchmark._collision import BodyChecker, resolution, sphere_robot
 from retrieval.benchmark._metrics import METRIC_KEYS, score
 from retrieval.benchmark._paper import PAPER_TABLES
 from retrieval.benchmark._registry import PLANNERS, get_planner
 from retrieval.benchmark._report import claims, render_csv, render_markdown, write_ompl_logs
-from retrieval.benchmark._result import PlannerResult
 from retrieval.benchmark._runner import (
     SUITES,
     machine_info,
@@ -21,6 +19,8 @@ from retrieval.benchmark._runner import (
     summarize,
 )
 from retrieval.benchmark._trials import trial_scenarios
+from retrieval.planning._collision import BodyChecker, resolution, sphere_robot
+from retrieval.planning._result import PlannerResult
 
 __all__ = [
     "PLANNERS",

@@ -17,8 +17,8 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from retrieval.benchmark._collision import BodyChecker, resolution
-from retrieval.benchmark._result import PlannerResult
+from retrieval.planning._collision import BodyChecker, resolution
+from retrieval.planning._result import PlannerResult
 
 __all__ = ["plan_ga"]
 

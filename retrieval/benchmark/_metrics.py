@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from retrieval.benchmark._collision import resolution
+from retrieval.planning._collision import resolution
 from retrieval.validation import check_path, path_metrics
 
 __all__ = ["score", "METRIC_KEYS"]

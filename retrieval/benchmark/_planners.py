@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
-from retrieval.benchmark._collision import resolution, sphere_robot
-from retrieval.benchmark._result import PlannerResult
+from retrieval.planning._collision import resolution, sphere_robot
+from retrieval.planning._result import PlannerResult
 
 __all__ = ["sq_voronoi", "astar", "rrtstar", "rrtconnect", "bitstar", "ga", "sphere"]
 
@@ -54,7 +54,7 @@ def astar(scenario, *, time_limit=10.0, seed=0, **options):
 
 def _ompl(name):
     def fn(scenario, *, time_limit=10.0, seed=0, **options):
-        from retrieval.benchmark._ompl import plan_ompl
+        from retrieval.planning._ompl import plan_ompl
 
         return plan_ompl(scenario, planner=name, time_limit=time_limit, seed=seed, **options)
 
@@ -88,7 +88,7 @@ def sphere(scenario, *, time_limit=10.0, seed=0, base="astar", **options):
 
         r = plan_astar(scenario, time_limit=time_limit, seed=seed, robot=body, **options)
     else:
-        from retrieval.benchmark._ompl import plan_ompl
+        from retrieval.planning._ompl import plan_ompl
 
         r = plan_ompl(
             scenario, planner=base, time_limit=time_limit, seed=seed, robot=body, **options

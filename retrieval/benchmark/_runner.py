@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from retrieval.benchmark._collision import resolution
 from retrieval.benchmark._metrics import METRIC_KEYS, score
 from retrieval.benchmark._registry import get_planner
 from retrieval.benchmark._trials import trial_scenarios
 from retrieval.errors import ValidationError
+from retrieval.planning._collision import resolution
 from retrieval.scenario import Scenario, load_scenario, write_atomic
 
 __all__ = ["SUITES", "resolve_scenes", "run_benchmark", "summarize", "machine_info", "FORMAT"]
@@ -272,7 +272,7 @@ def run_benchmark(
                 except ValidationError:
                     raise
                 except Exception as e:  # noqa: BLE001 - one crashing baseline must not end the run
-                    from retrieval.benchmark._result import PlannerResult
+                    from retrieval.planning._result import PlannerResult
 
                     res = PlannerResult("failure", f"crash: {type(e).__name__}: {e}", None, 0.0, {})
                 rec = {

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from retrieval.benchmark._collision import BodyChecker
 from retrieval.geometry import point_distances
+from retrieval.planning._collision import BodyChecker
 
 __all__ = ["trial_scenarios", "perturb_pose"]
 

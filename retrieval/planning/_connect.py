@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from retrieval.geometry import SQArray, distances
+from retrieval.planning._certificate import inscribed_radius
 from retrieval.planning._diagram import _support_bracket
 from retrieval.planning._graph import segment_clearance
 
@@ -60,7 +61,9 @@ class _ConnectMixin:
                     f"the robot at the {tag} pose leaves the workspace",
                 )
         gp = scn.goal_position
-        inner = self.robot.r_min if max(rob.eps_array) <= 1.0 else 0.0
+        # Whatever the goal orientation, the body contains its inscribed disk (ball): a goal
+        # position closer than that to an obstacle or wall is in collision in every one.
+        inner = inscribed_radius(rob)
         goal_out = scn.goal_orientation is None and bool(
             np.any(gp - inner < scn.lower) or np.any(gp + inner > scn.upper)
         )
@@ -89,14 +92,17 @@ class _ConnectMixin:
                 pt_dist = np.full(len(pt_near), np.inf)
             else:
                 res = distances(A, pts)
-                hit = res.overlap[:nb] | (res.distance[:nb] <= 0)
+                # Touching is contact: the certified lower bound must be positive (the rule
+                # of check_path), so a pose at distance 0 is refused here, not left to fail.
+                hit = res.overlap[:nb] | (res.distance[:nb] - res.gap[:nb] <= 0)
                 pt_dist = res.distance[nb:]
         if pa:
             for tag in ("start", "goal"):
                 if any(h and t == tag for h, t in zip(hit, tags, strict=True)):
                     return (
                         f"{tag}_in_collision",
-                        f"the robot at the {tag} pose overlaps an obstacle",
+                        f"the robot at the {tag} pose touches or overlaps an obstacle "
+                        "(certified clearance <= 0)",
                     )
         if scn.goal_orientation is None:
             if goal_out:

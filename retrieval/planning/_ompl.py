@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-from retrieval.benchmark._collision import BodyChecker, resolution, unwrap_headings
-from retrieval.benchmark._result import PlannerResult
+from retrieval.planning._collision import BodyChecker, resolution, unwrap_headings
+from retrieval.planning._result import PlannerResult
 
 __all__ = ["plan_ompl", "OMPL_PLANNERS"]
 

@@ -270,7 +270,8 @@ class _PathMixin:
         keep = list(range(len(W)))
         if o["shortcut"] and len(W) > 2:
             floor = o["clearance_floor"]
-            floor = 0.5 * self.robot.r_min if floor is None else floor
+            # Default: the route's own bottleneck, so shortcuts never lower its clearance.
+            floor = float(np.min(seg_clear)) if floor is None else floor
             tic = time.perf_counter()
             keep, _ = shortcut(self.field, W, seg_clear, floor, self.step)
             dt = time.perf_counter() - tic

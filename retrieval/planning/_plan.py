@@ -63,7 +63,11 @@ class Plan:
     check : PathCheck or None
     scenario : Scenario
     details : dict
-        Extra diagnostics (e.g. the blocking gaps).
+        ``"stage"``: which stage decided (``"roadmap"``, ``"lattice"`` or ``"certificate"``);
+        after an escalation also ``"roadmap_failure"`` (the roadmap's own reason and message),
+        ``"lattice"`` (finest cell size, orientations, levels, which bound was reached) and,
+        for ``passage_too_narrow``, ``"certificate"`` (the proof: enclosing obstacles and walls,
+        the disk radius, the grid resolution).
     """
 
     status: str

@@ -16,18 +16,19 @@ from scipy.spatial.transform import Rotation
 
 from retrieval.errors import ValidationError
 from retrieval.planning._connect import _ConnectMixin
-from retrieval.planning._diagnose import _DiagnoseMixin
 from retrieval.planning._diagram import (
     VoronoiDiagram,
     cluster,
     grow_obstacles,
     voronoi_cells,
 )
+from retrieval.planning._escalation import escalate
 from retrieval.planning._field import ClearanceField
 from retrieval.planning._graph import build_graph
 from retrieval.planning._pathing import _PathMixin
 from retrieval.planning._plan import PLANNER_NAME, Plan
 from retrieval.planning._robot import robot_model
+from retrieval.planning._route import bottleneck_clearance, link_clearance
 from retrieval.planning._util import _TimeUp, check_time
 from retrieval.validation import check_path, path_metrics
 
@@ -36,11 +37,35 @@ __all__ = ["plan", "build_roadmap", "Roadmap"]
 _DEG_HALF = float(np.deg2rad(0.5))
 _MAX_REPAIRS = 40
 _MARGIN_RETRIES = 3  # stricter re-runs before a path inside the safety margin is accepted
+# Roadmap failures that the complete stage takes over (the others are proven or user limits).
+_ESCALATE = ("no_path", "validation_failed")
+_ROADMAP_ATTEMPTS = 4
+
+
+class _AttemptsSpent(Exception):
+    """The roadmap stage used its route attempts without a validated path."""
 
 
 def _options(
-    growth, safety_margin, clearance_floor, cluster_cells, max_step, max_angle, time_limit
+    growth,
+    safety_margin,
+    clearance_floor,
+    cluster_cells,
+    max_step,
+    max_angle,
+    time_limit,
+    roadmap_attempts=_ROADMAP_ATTEMPTS,
+    escalate=True,
+    route_clearance=1.0,
 ):
+    if (
+        isinstance(route_clearance, bool)
+        or not isinstance(route_clearance, (int, float, np.floating))
+        or not 0.0 <= route_clearance <= 1.0
+    ):
+        raise ValidationError("route_clearance", route_clearance, "expected a number in [0, 1]")
+    if not isinstance(escalate, bool):
+        raise ValidationError("escalate", escalate, "expected True or False")
     if growth not in ("exact", "paper"):
         raise ValidationError("growth", growth, "expected 'exact' or 'paper'")
     if cluster_cells not in ("obstacle", "cluster"):
@@ -59,12 +84,22 @@ def _options(
         if not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v <= 0:
             raise ValidationError(name, v, "expected a finite number > 0")
     if time_limit is not None and (
-        not isinstance(time_limit, (int, float, np.floating)) or not time_limit > 0
+        isinstance(time_limit, bool)
+        or not isinstance(time_limit, (int, float, np.floating))
+        or not time_limit > 0
     ):
         raise ValidationError("time_limit", time_limit, "expected None or seconds > 0")
+    if (
+        isinstance(roadmap_attempts, bool)
+        or not isinstance(roadmap_attempts, (int, np.integer))
+        or not 1 <= roadmap_attempts <= _MAX_REPAIRS
+    ):
+        raise ValidationError(
+            "roadmap_attempts", roadmap_attempts, f"expected an integer in [1, {_MAX_REPAIRS}]"
+        )
 
 
-class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
+class Roadmap(_ConnectMixin, _PathMixin):
     """A built SQ-Voronoi roadmap for one set of obstacles and one robot shape.
 
     Build with :func:`build_roadmap`; :meth:`query` answers start/goal pairs without rebuilding
@@ -163,9 +198,21 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
         scn = self.scenario.replace(start=tuple(np.ravel(start)), goal=tuple(np.ravel(goal)))
         timing = dict(self.build_timing)
         try:
-            return self._query(scn, timing, t0, deadline)
+            first = self._query(scn, timing, t0, deadline)
         except _TimeUp:
             return self._fail(scn, timing, t0, "time_limit", "the time limit was reached")
+        except _AttemptsSpent:
+            # The roadmap's repairs are not converging: hand over to the complete stage.
+            first = self._fail(
+                scn,
+                timing,
+                t0,
+                "no_path",
+                f"no validated roadmap path in {self.options['roadmap_attempts']} route attempts",
+            )
+        if first.ok or first.reason not in _ESCALATE or not self.options["escalate"]:
+            return first
+        return escalate(self, scn, timing, t0, deadline, first)
 
     def _fail(self, scn, timing, t0, reason, message, raw=None, details=None, check=None):
         timing["total"] = timing.get("build_total", 0.0) + time.perf_counter() - t0
@@ -223,22 +270,28 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
                     "s", "g", weight=float(np.linalg.norm(gp - sp)), clearance=direct, planes=()
                 )
             timing["connect"] = time.perf_counter() - tic
-            return self._search(
-                scn, timing, t0, deadline, H, pos, start_rot, goal_rot, sp, gp, clear_min
-            )
+            ends = {"s": float(c_end[0]), "g": float(c_end[1])}
+            return self._search(scn, timing, t0, deadline, H, pos, start_rot, goal_rot, ends)
         finally:
             H.remove_nodes_from(list(pos))
 
-    def _search(self, scn, timing, t0, deadline, H, pos, start_rot, goal_rot, sp, gp, clear_min):
-        """Search, realize, smooth and validate on ``H`` (the graph with the endpoints)."""
+    def _search(self, scn, timing, t0, deadline, H, pos, start_rot, goal_rot, ends):
+        """Search, realize, smooth and validate on ``H`` (the graph with the endpoints);
+        ``ends``: the clearance of the start ("s") and goal ("g") positions."""
         hidden = set()
 
         def hide(a, b):
             if H.has_edge(a, b):
                 hidden.update({(a, b), (b, a)})
 
+        # Widest route first, then the shortest among routes at least that wide (see
+        # _route.py); the threshold is recomputed as repairs hide edges.
+        thr = [-np.inf]
+
         def weight(a, b, data):
-            return None if (a, b) in hidden else data.get("weight", 1)
+            if (a, b) in hidden or link_clearance(a, b, data["clearance"], ends) < thr[0]:
+                return None
+            return data.get("weight", 1)
 
         def xy(n):
             return pos[n] if n in pos else self.nodes[n]
@@ -255,10 +308,15 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
         floor = None
         for _attempt in range(_MAX_REPAIRS):
             check_time(deadline)
+            self._attempts = _attempt + 1
+            if self.options["escalate"] and _attempt == self.options["roadmap_attempts"]:
+                raise _AttemptsSpent
             tic = time.perf_counter()
             if "s" not in H or "g" not in H:
                 path = None
             else:
+                lam = self.options["route_clearance"]
+                thr[0] = lam * bottleneck_clearance(H, hidden, ends) if lam > 0 else -np.inf
                 try:
                     path = nx.astar_path(H, "s", "g", heuristic=heur, weight=weight)
                 except nx.NetworkXNoPath:
@@ -287,6 +345,7 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
             last_raw = rows
             raw_W = W
             self._last_W = W
+            shortcut_used = label == "shortcut"
             if label == "raw-turns-failed":
                 candidates = [("dmp-rescue", rows)]
             else:
@@ -295,7 +354,8 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
             if floor is None:
                 floor = self._margin_floor(scn)  # the same for every attempt
             fallback = None
-            for label, cand in candidates:
+            smoothed = None  # a passing smoothed candidate, kept only if the base is not wider
+            for i_cand, (label, cand) in enumerate(candidates):
                 chk = check_path(
                     scn,
                     cand,
@@ -303,11 +363,28 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
                     max_angle=self.options["max_angle"],
                 )
                 last_check = chk
+                is_base = i_cand == len(candidates) - 1
                 if chk.ok and chk.min_body_clearance >= floor - chk.certified_tol:
+                    if not is_base and smoothed is None:
+                        smoothed = (label, cand, chk)
+                        continue
+                    if smoothed is not None and (
+                        smoothed[2].min_body_clearance >= chk.min_body_clearance - chk.certified_tol
+                    ):
+                        label, cand, chk = smoothed
+                    if shortcut_used:
+                        wider = self._wider_raw(scn, W, normals, start_rot, goal_rot, tol, chk)
+                        if wider is not None:
+                            label, cand, chk = wider
                     timing["validate"] += time.perf_counter() - tic
                     return self._success(scn, timing, t0, cand, rows, label, chk)
                 if chk.ok and fallback is None:
                     fallback = (label, cand, chk)
+            if smoothed is not None:
+                # Smoothing passed and the base did not: the smoothed path is the better one.
+                timing["validate"] += time.perf_counter() - tic
+                label, cand, chk = smoothed
+                return self._success(scn, timing, t0, cand, rows, label, chk)
             if fallback is not None:
                 margin_tries += 1
             if fallback is not None and (
@@ -338,7 +415,22 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
                 raw=last_raw,
                 check=last_check,
             )
-        return self._diagnose(scn, timing, t0, sp, gp, clear_min)
+        return self._fail(
+            scn, timing, t0, "no_path", "start and goal are not connected on the roadmap"
+        )
+
+    def _wider_raw(self, scn, W, normals, start_rot, goal_rot, tol, chk):
+        """The route without shortcuts, when its exact body clearance is higher than ``chk``'s
+        (shortcuts are chosen on the centre line's clearance; a body turned along a shortcut
+        can come closer than along the route): ``(label, rows, check)`` or None."""
+        rows, _ = self._realize(W, normals, start_rot, goal_rot, tol)
+        if rows is None:
+            return None
+        o = self.options
+        raw = check_path(scn, rows, max_step=o["max_step"], max_angle=o["max_angle"])
+        if raw.ok and raw.min_body_clearance > chk.min_body_clearance + chk.certified_tol:
+            return "raw (shortcuts lowered the clearance)", rows, raw
+        return None
 
     def _margin_floor(self, scn):
         """Body clearance a plan must keep: the safety margin, or less where the start or the
@@ -373,6 +465,7 @@ class Roadmap(_ConnectMixin, _PathMixin, _DiagnoseMixin):
             smoothing=label if self.options["smoothing"] or label != "raw" else "off",
             check=chk,
             scenario=scn,
+            details={"stage": "roadmap", "attempts": getattr(self, "_attempts", 1)},
         )
 
     # -- failure diagnosis -----------------------------------------------------------------
@@ -402,6 +495,9 @@ def build_roadmap(
     max_step=None,
     max_angle=_DEG_HALF,
     time_limit=None,
+    roadmap_attempts=_ROADMAP_ATTEMPTS,
+    escalate=True,
+    route_clearance=1.0,
 ):
     """Build the SQ-Voronoi roadmap of a scenario (its obstacles and robot shape).
 
@@ -411,7 +507,18 @@ def build_roadmap(
     from retrieval.errors import PlanningFailure
 
     scenario = _load(scenario)
-    _options(growth, safety_margin, clearance_floor, cluster_cells, max_step, max_angle, time_limit)
+    _options(
+        growth,
+        safety_margin,
+        clearance_floor,
+        cluster_cells,
+        max_step,
+        max_angle,
+        time_limit,
+        roadmap_attempts,
+        escalate,
+        route_clearance,
+    )
     if max_step is None:
         # 1 mm for the paper's 10 mm-minor-axis object, the same relative resolution elsewhere.
         max_step = min(scenario.robot.axes) / 10.0
@@ -425,6 +532,9 @@ def build_roadmap(
         max_step=float(max_step),
         max_angle=float(max_angle),
         time_limit=time_limit,
+        roadmap_attempts=int(roadmap_attempts),
+        escalate=escalate,
+        route_clearance=float(route_clearance),
     )
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
@@ -449,6 +559,9 @@ def plan(
     max_step=None,
     max_angle=_DEG_HALF,
     time_limit=None,
+    roadmap_attempts=_ROADMAP_ATTEMPTS,
+    escalate=True,
+    route_clearance=1.0,
 ):
     """Plan an SE(2)/SE(3) path for the scenario's robot SQ with the SQ-Voronoi method.
 
@@ -476,6 +589,19 @@ def plan(
         Rotation resolution of the final validation (radians, default 0.5 degrees).
     time_limit : float, optional
         Seconds; a ``"time_limit"`` failure when exceeded.
+    roadmap_attempts : int
+        Route attempts of the roadmap stage (each: search, orientation, smoothing and
+        validation; the edges that failed are hidden before the next) before the complete
+        stage takes over (default 4: the roadmap's successes on the paper scenes and the
+        benchmark corpus took at most 4; its repairs rarely converge later, and then slowly).
+    route_clearance : float
+        In [0, 1]: the roadmap route is the shortest among routes whose every edge keeps at
+        least this fraction of the best achievable bottleneck clearance (1: the widest route,
+        the default; 0: the paper's shortest route). See ``retrieval/planning/_route.py``.
+    escalate : bool
+        Hand roadmap failures to the complete stage (default). False: the paper's roadmap alone
+        (its failures are then ``no_path`` / ``validation_failed``, never a claimed cause);
+        e.g. for a ladder of safety margins, where only the last rung needs completeness.
 
     Returns
     -------
@@ -498,6 +624,9 @@ def plan(
             max_step=max_step,
             max_angle=max_angle,
             time_limit=time_limit,
+            roadmap_attempts=roadmap_attempts,
+            escalate=escalate,
+            route_clearance=route_clearance,
         )
     except PlanningFailure as e:
         empty = np.zeros((0, 3 if scenario.dim == 2 else 7))
