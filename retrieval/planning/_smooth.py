@@ -25,6 +25,9 @@ from retrieval.planning._graph import segment_clearance
 
 __all__ = ["shortcut", "dmp_smooth", "splice", "path_time", "load_dmp"]
 
+# Offsets of the waypoints a shortcut may jump to: 2, 3, 4, 6, 8, 12, ... (about two per octave).
+_OFFSETS = np.unique(np.round(2.0 ** np.arange(1.0, 12.0, 0.5)).astype(int))
+
 
 def shortcut(field, W, seg_clear, floor, step):
     """Greedy shortcut of waypoints.
@@ -47,7 +50,11 @@ def shortcut(field, W, seg_clear, floor, step):
     keep, clear = [0], []
     i = 0
     while i < k:
-        js = np.arange(k, i + 1, -1)
+        # Candidate ends at geometric offsets (and the last waypoint), farthest first: every
+        # later waypoint at once costs O(k^2) segment samples on long routes (a maze's route
+        # has hundreds of waypoints).
+        js = np.unique(np.minimum(i + _OFFSETS, k))[::-1]
+        js = js[js > i + 1]
         chosen = i + 1
         c_chosen = float(seg_clear[i])
         if js.size:

@@ -125,7 +125,11 @@ class _VoxelIndex:
         """Like :meth:`sphere_pairs` for the spheres grown by ``reach``: every pair whose
         grown sphere holds the point, for points in the grid (``flat >= 0``); None when the
         lists would be too large."""
-        key = float(reach)
+        # Round the reach up to 1/16 voxel: callers pad it by a round-off term that varies
+        # with each batch, and an exact key rebuilt the lists on every call (a larger reach
+        # only adds candidates, so the pairs stay a superset).
+        q = self.s / 16.0
+        key = float(np.ceil(reach / q) * q)
         if key not in self._reach:
             if len(self._reach) > 8:
                 self._reach.clear()
