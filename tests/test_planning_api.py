@@ -144,7 +144,8 @@ def test_non_scenario_input_is_a_validation_error():
 
 def test_regression_failed_turns_are_no_path_not_narrow_gap():
     # Pinned: when every roadmap route fails only the robot-body check (turns in a tight spot),
-    # the diagnosis used to report "passage_too_narrow" without naming any gap.
+    # the diagnosis used to report "passage_too_narrow" without naming any gap. Now a cause
+    # comes only with a certificate, and this scene is solved by the complete stage.
     from tests._fixtures_planning import independent_check_2d, random_scene_2d
 
     scn = random_scene_2d(101, n_obstacles=5)
@@ -152,9 +153,9 @@ def test_regression_failed_turns_are_no_path_not_narrow_gap():
     if p.ok:
         assert independent_check_2d(scn, p.poses, n_boundary=200, step=2e-3)[0]
     elif p.reason == "passage_too_narrow":
-        assert p.details["gaps"]
+        assert p.details["certificate"]["obstacles"]
     else:
-        assert p.reason == "no_path" and "body" in p.message
+        assert p.reason == "no_path" and "none proven impossible" in p.message
 
 
 def test_time_limit_is_enforced_inside_orientation_regression():
