@@ -1,6 +1,8 @@
 """Perception accuracy and speed on seeded cluttered scenes from the ``robots`` simulator.
 
-For each seed, ``robots.generate_scene(seed, n_objects)`` is rendered by the wrist camera
+For each seed, ``robots.generate_scene(seed, n_objects, objects=MIX)`` (``--objects``, default
+``sq``: these accuracy figures are against superellipse truth; for meshes see
+``benchmarks/bench_real_objects.py``) is rendered by the wrist camera
 (640x480) and compared with ``Simulation.ground_truth()``. The pipeline runs twice per scene:
 on the clean depth and with Gaussian noise (sigma = 2 mm by default, seeded per scene).
 Reported: recall / precision (all objects, and objects wider than 2 cm, i.e. ``2 b > 2 cm``),
@@ -43,14 +45,17 @@ GOALS = {
 }
 
 
-def _load_or_observe(seed, n_objects, cache):
-    path = None if cache is None else os.path.join(cache, f"scene_k2_{n_objects}_{seed:04d}.npz")
+def _load_or_observe(seed, n_objects, cache, mix="sq"):
+    tag = "" if mix == "sq" else f"{mix}_"
+    path = (
+        None if cache is None else os.path.join(cache, f"scene_k2_{tag}{n_objects}_{seed:04d}.npz")
+    )
     if path and os.path.exists(path):
         z = np.load(path, allow_pickle=False)
         return {k: z[k] for k in z.files}
     import json
 
-    scene, obs, truth = observe_scene(seed, n_objects)
+    scene, obs, truth = observe_scene(seed, n_objects, objects=mix)
     seg_ids = {v: k for k, v in obs.seg_names.items()}
     visible = np.array(
         [np.count_nonzero(obs.segmentation == seg_ids.get(t.name, -99)) for t in truth]
@@ -198,7 +203,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=100, help="number of seeded scenes")
     ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--objects", type=int, default=8, help="obstacles besides the target")
+    ap.add_argument("--n-objects", type=int, default=8, help="obstacles besides the target")
+    ap.add_argument(
+        "--objects", choices=("sq", "mesh", "mixed"), default="sq", help="neighbours (robots)"
+    )
     ap.add_argument("--sigma", type=float, default=0.002, help="depth noise of the noisy run (m)")
     ap.add_argument("--cache", default=os.path.join("/tmp", "bench_perception_cache"))
     ap.add_argument("--no-cache", action="store_true")
@@ -217,7 +225,7 @@ def main(argv=None):
     scenes = []
     t0 = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.scenes):
-        scenes.append((seed, _load_or_observe(seed, args.objects, cache)))
+        scenes.append((seed, _load_or_observe(seed, args.n_objects, cache, args.objects)))
         if (seed - args.first_seed) % 10 == 9:
             print(
                 f"observed {len(scenes)}/{args.scenes} scenes ({time.perf_counter() - t0:.0f} s)",
@@ -242,7 +250,8 @@ def main(argv=None):
     )
     results = {
         "n_scenes": args.scenes,
-        "n_objects_per_scene": args.objects + 1,
+        "n_objects_per_scene": args.n_objects + 1,
+        "objects": args.objects,
         "load_average": os.getloadavg(),
         "conditions": [],
     }

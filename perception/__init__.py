@@ -12,6 +12,7 @@ stage. The two compiled kernels are built on first use and cached on disk (a few
 once per installation).
 """
 
+from perception._cli import shelf_params
 from perception._fit import (
     canonical_params,
     eps_from_area_ratio,
@@ -25,6 +26,7 @@ from perception._plane import fit_shelf_plane
 from perception._points import depth_to_points, organized_outlier_mask, validate_inputs
 from perception._segment import segment_heightmap
 from perception._synthetic import (
+    WRIST_DEPTH_NOISE,
     Prism,
     add_depth_noise,
     default_intrinsics,
@@ -45,6 +47,7 @@ from perception._types import (
 
 __all__ = [
     "perceive",
+    "shelf_params",
     "PerceptionParams",
     "PerceptionResult",
     "FittedObject",
@@ -75,4 +78,5 @@ __all__ = [
     "look_at_pose",
     "default_intrinsics",
     "add_depth_noise",
+    "WRIST_DEPTH_NOISE",
 ]

@@ -32,8 +32,9 @@ def shelf_params(scene, **overrides):
     return PerceptionParams(roi=roi, **overrides)
 
 
-def observe_scene(seed, n_objects=8, width=640, height=480):
-    """Generate scene ``seed``, render the wrist camera, read the ground truth.
+def observe_scene(seed, n_objects=8, width=640, height=480, objects="mixed"):
+    """Generate scene ``seed`` (neighbours ``objects``: ``"sq"``, ``"mesh"`` or ``"mixed"``),
+    render the wrist camera, read the ground truth.
 
     Returns
     -------
@@ -44,7 +45,7 @@ def observe_scene(seed, n_objects=8, width=640, height=480):
     """
     import robots
 
-    scene = robots.generate_scene(int(seed), n_objects=int(n_objects))
+    scene = robots.generate_scene(int(seed), n_objects=int(n_objects), objects=objects)
     with robots.Simulation(scene) as sim:
         obs = sim.observe(width=int(width), height=int(height))
         truth = sim.ground_truth()
@@ -143,7 +144,13 @@ def register(subparsers):
         description=__doc__.splitlines()[0],
     )
     p.add_argument("--seed", type=int, default=0, help="scene seed (robots.generate_scene)")
-    p.add_argument("--objects", type=int, default=8, help="obstacles besides the target")
+    p.add_argument("--n-objects", type=int, default=8, help="obstacles besides the target")
+    p.add_argument(
+        "--objects",
+        choices=("sq", "mesh", "mixed"),
+        default="mixed",
+        help="neighbours: superellipse prisms, pybullet_data meshes, or about half each",
+    )
     p.add_argument("--noise", type=float, default=0.0, help="Gaussian depth noise sigma (m)")
     p.add_argument("--dropout", type=float, default=0.0, help="fraction of pixels dropped")
     p.add_argument("--json", required=True, metavar="OUT", help="result file (JSON)")
@@ -165,7 +172,7 @@ def run(args):
     for path in (args.json, args.png):
         if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
             raise ValidationError("output", path, "directory does not exist")
-    scene, obs, truth = observe_scene(args.seed, args.objects, 640, 480)
+    scene, obs, truth = observe_scene(args.seed, args.n_objects, 640, 480, args.objects)
     depth = add_depth_noise(obs.depth, args.noise, args.dropout, np.random.default_rng(args.seed))
     K = obs.intrinsics
     result = perceive(depth, K, obs.camera_pose, params=shelf_params(scene))

@@ -27,11 +27,12 @@ from perception._heightmap import _build_heightmap_cells, percentile_linear
 from perception._plane import _fit_shelf_plane
 from perception._points import depth_to_points, organized_outlier_mask, validate_inputs
 from perception._quality import _boundaries, _quality
-from perception._segment import _segment_faces, _u8
+from perception._segment import ATTACH_REACH, _segment_objects, _u8, attach_map
 from perception._types import (
     STATUS_NO_PLANE,
     STATUS_NOTHING_SEEN,
     STATUS_OK,
+    FitQuality,
     FittedObject,
     PerceptionParams,
     PerceptionResult,
@@ -273,6 +274,105 @@ def fit_objects(
     return out
 
 
+def _plane_points(xy, plane):
+    """World ``xy`` points on the shelf plane, shape (n, 2), in the plane frame."""
+    n = plane.normal
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    z = -(n[0] * xy[:, 0] + n[1] * xy[:, 1] + plane.offset) / n[2]
+    return plane.to_plane(np.c_[xy, z])
+
+
+def _plane_sq(sq, plane):
+    """A world-frame footprint (on the shelf plane) in the plane frame."""
+    n = plane.normal
+    x, y = sq.center
+    z = -(n[0] * x + n[1] * y + plane.offset) / n[2]
+    c = plane.to_plane(np.array([[x, y, z]]))[0]
+    return Superellipse(sq.a, sq.b, sq.eps, (float(c[0]), float(c[1])), sq.theta - plane.yaw)
+
+
+def _segment_obstacles(labels, fits, uv, heights, obj_label, plane, origin, f, params):
+    """Obstacles of every segment with points (:mod:`perception._obstacles`).
+
+    Returns
+    -------
+    seg_ids : ndarray of int
+        The segments passed on, in label order.
+    parts : list of list of Superellipse
+        World-frame obstacles of each.
+    fits_of : dict
+        Segment -> ``(sq, height, quality, contour, reliable)``: its top-face fit, or for a
+        segment without one (or whose fit is flagged) the fallback (bounding) obstacle.
+    """
+    from dataclasses import replace
+
+    from perception._obstacles import (
+        _BAD_FIT,
+        OCCLUDED_PRIOR,
+        object_obstacles,
+        obstacle_geometry,
+    )
+
+    n_lab = int(labels.max())
+    counts = np.bincount(obj_label, minlength=n_lab + 1)
+    order = np.argsort(obj_label, kind="stable")
+    off = np.concatenate([[0], np.cumsum(counts)])
+    cells = np.bincount(labels.ravel(), minlength=n_lab + 1) * params.resolution**2
+    cam_uv = plane.to_plane(origin[None])[0]
+    cam_h = float(plane.height(origin[None])[0])
+    noise = plane.noise_sigma
+    band = max(params.top_band, 6.0 * noise)
+    fitted = {k: rest for k, *rest in fits}
+    seg_ids, objs, areas = [], [], []
+    for k in range(1, n_lab + 1):
+        if counts[k] < 8:
+            continue
+        idx = order[off[k] : off[k + 1]]
+        p, h = uv[idx], heights[idx]
+        fit = fitted.get(k)
+        h_top = fit[1] if fit is not None else float(np.percentile(h, 95))
+        d, ext, delta = obstacle_geometry(p, h, cam_uv, cam_h, f, h_top, band)
+        bad = fit is None or any(r in fit[2].reason.split(";") for r in _BAD_FIT)
+        start = None if bad else _plane_sq(fit[0], plane)
+        if fit is not None and not fit[4].all():
+            # Outline points on an occlusion edge: a neighbour in front hides the object there.
+            # Its hidden part lies towards the camera, at most the seen half extent along the
+            # view (OCCLUDED_PRIOR): the occluded outline points moved that far stand for it.
+            occ = _plane_points(fit[3][~fit[4]], plane)
+            t = (p - p.mean(axis=0)) @ d
+            reach = OCCLUDED_PRIOR * 0.5 * float(t.max() - t.min())
+            p = np.concatenate([p, occ - reach * d])
+        seg_ids.append(k)
+        objs.append({"uv": p, "dir": d, "ext": ext, "delta": delta, "start": start})
+        areas.append(float(cells[k]))
+    plane_parts = object_obstacles(objs, areas)
+    parts = [[_canonical_world(s, plane) for s in ps] for ps in plane_parts]
+    fits_of = {}
+    for k, ps in zip(seg_ids, parts, strict=True):
+        fit = fitted.get(k)
+        if fit is None:
+            from perception._enclose import enclose
+
+            pts = np.concatenate([s.sample_boundary(64) for s in ps])
+            sq = enclose(pts) if len(ps) > 1 else ps[0]
+            idx = order[off[k] : off[k + 1]]
+            q = FitQuality(
+                rms=float("nan"),
+                coverage=0.0,
+                flagged=True,
+                reason="too_few_points;fallback",
+                n_points=int(counts[k]),
+            )
+            h_top = float(np.percentile(heights[idx], 95))
+            fits_of[k] = (sq, h_top, q, np.zeros((0, 2)), np.zeros(0, bool))
+            continue
+        sq, h_top, q, cw, rel = fit
+        if any(r in q.reason.split(";") for r in _BAD_FIT):
+            q = replace(q, flagged=True, reason=q.reason + ";fallback")
+        fits_of[k] = (sq, h_top, q, cw, rel)
+    return np.asarray(seg_ids, np.int64), parts, fits_of
+
+
 def _label_boxes(flat, lab, n, width):
     """Bounding boxes (pairs of slices, or None) of labels 1..n of labelled pixels.
 
@@ -337,7 +437,6 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     retrieval.errors.ValidationError
         Bad input: wrong shape or dtype, negative depth, no valid pixel, bad camera matrices.
     """
-    import cv2
 
     from perception._heightmap_jit import cell_labels, median_spacing
     from perception._points_jit import scatter
@@ -392,14 +491,15 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     timings["heightmap"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    labels, hfill, n_dropped, faces = _segment_faces(hm, params, spacing, plane.noise_sigma)
+    labels, hfill, n_dropped, faces = _segment_objects(hm, params, spacing, plane.noise_sigma)
     timings["segment"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    # The opening trims a few sparse boundary cells; their points still belong to the object
-    # next to them (losing them would shrink the outline), so look labels up in a map grown by
-    # two cells into the background.
-    grown = cv2.dilate(labels.astype(np.float32), np.ones((5, 5), np.uint8))
+    # The opening trims a few sparse boundary cells, and small pieces of an object (a mug's
+    # handle) fall apart from it; their points still belong to the object next to them
+    # (losing them would shrink its obstacle), so look labels up in a map grown into the
+    # background by ATTACH_REACH (perception._segment).
+    grown = attach_map(labels, max(2.0, ATTACH_REACH / params.resolution))
     obj_label = cell_labels(labels, grown, cell)
     pixel_label = np.zeros(shape[0] * shape[1], np.int32)
     obj_pixel = pixel.take(keep_idx)
@@ -424,24 +524,33 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
         boxes,
         faces,
     )
+    timings["fit"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    seg_ids, parts, fits_of = _segment_obstacles(
+        labels, fits, uv, heights.take(keep_idx), obj_label, plane, origin, f, params
+    )
     new_id = np.zeros(int(labels.max()) + 1, np.int32)
-    for i, (k, *_rest) in enumerate(fits):
-        new_id[k] = i + 1
+    new_id[seg_ids] = np.arange(1, len(seg_ids) + 1, dtype=np.int32)
     label_image[obj_pixel] = new_id[obj_label]
     label_image = label_image.reshape(shape)
-    objects = tuple(
-        FittedObject(
-            sq=sq,
-            height=h,
-            quality=q,
-            # Segment k is renumbered i + 1: same pixels, same box.
-            mask=_object_mask(label_image, boxes[k - 1], i + 1),
-            contour=cw,
-            reliable=rel,
+    objects = []
+    for i, k in enumerate(seg_ids.tolist()):
+        sq, h, q, cw, rel = fits_of[k]
+        objects.append(
+            FittedObject(
+                sq=sq,
+                height=h,
+                quality=q,
+                # Segment k is renumbered i + 1: same pixels, same box.
+                mask=_object_mask(label_image, boxes[k - 1], i + 1),
+                contour=cw,
+                reliable=rel,
+                parts=tuple(parts[i]),
+            )
         )
-        for i, (k, sq, h, q, cw, rel) in enumerate(fits)
-    )
-    timings["fit"] = time.perf_counter() - t
+    objects = tuple(objects)
+    timings["obstacles"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start
     status = STATUS_OK if objects else STATUS_NOTHING_SEEN
     return PerceptionResult(

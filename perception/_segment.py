@@ -14,6 +14,22 @@ split in two ways:
 
 Cut-out cells are finally given to the nearest region. Segments and blobs smaller than
 ``min_blob_area`` are dropped and counted.
+
+One segment per object (:func:`merge_fragments`): the splits above also cut *one* real object
+(a duck's head from its body, a teddy's limbs, a blob's lobes) where its surface narrows. Two
+segments are fragments of one object, and merged, when they share a border of at least
+:data:`MERGE_MIN_BORDER` cells across which the height is continuous (median step at most the
+height-jump threshold: one surface, not a step between two objects) and together they are no
+larger than one shelf object (the longer side of their minimum-area rectangle at most
+:data:`MERGE_MAX_EXTENT`): two touching objects side by side make a larger blob and stay apart
+(e.g. two cylinders in contact: that contact is indistinguishable from a waist in one object,
+and keeping the pair apart is never less safe, since each part is an obstacle). Objects
+touching a shelf wall are kept apart from the wall by the region of interest (only points above
+the interior are object points, :class:`perception.PerceptionParams`), not by the segmentation.
+Object points in cells near, but outside, a segment (the specks the opening trims, and small
+pieces such as a mug's handle that fall apart from the body) are given to the nearest segment
+within :data:`ATTACH_REACH` (:func:`attach_map`), so an object's every visible point is in its
+obstacle.
 """
 
 from __future__ import annotations
@@ -22,10 +38,16 @@ import numpy as np
 
 from perception._heightmap import percentile_linear
 
-__all__ = ["segment_heightmap"]
+__all__ = ["segment_heightmap", "merge_fragments", "attach_map"]
 
 _LEVEL_FACTOR = 0.85
 _JUMP_SIGMAS = 2.5
+MERGE_MIN_BORDER = 3
+# The largest object the shelf holds is 10 cm across (robots.generate_scene), plus 1 cm.
+MERGE_MAX_EXTENT = 0.11
+# Reach (m) within which object points outside every segment join the nearest one: the gap
+# between a mug's body and the visible arc of its handle is up to about 8 mm.
+ATTACH_REACH = 0.010
 
 
 _DISKS = {}
@@ -262,8 +284,137 @@ def segment_heightmap(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     n_dropped : int
         Blobs and segments dropped as too small.
     """
-    labels, hfill, n_dropped, _faces = _segment_faces(hm, params, spacing_cells, noise_sigma)
+    labels, hfill, n_dropped, _faces = _segment_objects(hm, params, spacing_cells, noise_sigma)
     return labels, hfill, n_dropped
+
+
+def _segment_objects(hm, params, spacing_cells=1.0, noise_sigma=0.0):
+    """:func:`_segment_faces`, then :func:`merge_fragments` (one segment per object)."""
+    labels, hfill, n_dropped, faces = _segment_faces(hm, params, spacing_cells, noise_sigma)
+    jump_thr = max(params.height_jump, _JUMP_SIGMAS * noise_sigma)
+    labels, faces, _n = merge_fragments(labels, hfill, jump_thr, faces, hm.resolution)
+    return labels, hfill, n_dropped, faces
+
+
+def merge_fragments(labels, hfill, jump_thr, faces=None, resolution=0.001):
+    """Merge the fragments of one object (see the module docstring).
+
+    Parameters
+    ----------
+    labels : ndarray, shape (h, w), int32
+        Segments 1..K.
+    hfill : ndarray, shape (h, w)
+        Heights (hole-filled).
+    jump_thr : float
+        Height step (m) that separates two objects.
+    faces : dict, optional
+        Segment -> top-face analysis (:func:`_segment_faces`); merged segments lose theirs.
+    resolution : float
+        Cell size (m).
+
+    Returns
+    -------
+    labels : ndarray, int32
+        Segments 1..K' (``labels`` itself when nothing merged).
+    faces : dict
+    n_merged : int
+    """
+    faces = {} if faces is None else faces
+    n = int(labels.max())
+    if n < 2:
+        return labels, faces, 0
+    keys, steps = [], []
+    for a, b, ha, hb in (
+        (labels[:, :-1], labels[:, 1:], hfill[:, :-1], hfill[:, 1:]),
+        (labels[:-1], labels[1:], hfill[:-1], hfill[1:]),
+    ):
+        m = (a > 0) & (b > 0) & (a != b)
+        if m.any():
+            lo, hi = np.minimum(a[m], b[m]).astype(np.int64), np.maximum(a[m], b[m])
+            keys.append(lo * (n + 1) + hi)
+            steps.append(np.abs(ha[m].astype(float) - hb[m]))
+    if not keys:
+        return labels, faces, 0
+    keys, steps = np.concatenate(keys), np.concatenate(steps)
+    order = np.lexsort((steps, keys))
+    keys, steps = keys[order], steps[order]
+    uk, first, count = np.unique(keys, return_index=True, return_counts=True)
+    median = steps[first + count // 2]  # steps sorted within each key
+    area = np.bincount(labels.ravel(), minlength=n + 1)
+    lo, hi = uk // (n + 1), uk % (n + 1)
+    ok = (count >= MERGE_MIN_BORDER) & (median <= jump_thr)
+    if not ok.any():
+        return labels, faces, 0
+    import cv2
+
+    # Hull of each segment's cells (rows, cols as float32 points), for the extent test.
+    rc = np.argwhere(labels > 0)
+    lab = labels[rc[:, 0], rc[:, 1]]
+    order = np.argsort(lab, kind="stable")
+    rc, lab = rc[order].astype(np.float32), lab[order]
+    cuts = np.searchsorted(lab, np.arange(n + 2))
+    hulls = {}
+
+    def hull(k):
+        if k not in hulls:
+            hulls[k] = cv2.convexHull(rc[cuts[k] : cuts[k + 1]]).reshape(-1, 2)
+        return hulls[k]
+
+    max_cells = MERGE_MAX_EXTENT / resolution
+    parent = np.arange(n + 1)
+    members = {}
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    # Longest borders first; a fragment joins the larger segment's set while the set stays
+    # the size of one object.
+    for j in np.flatnonzero(ok)[np.argsort(-count[ok], kind="stable")].tolist():
+        ra, rb = root(int(lo[j])), root(int(hi[j]))
+        if ra == rb:
+            continue
+        pts = np.concatenate([hull(k) for k in members.get(ra, [ra]) + members.get(rb, [rb])])
+        (_c, (w, h), _a) = cv2.minAreaRect(pts)
+        if max(w, h) + 1.0 > max_cells:  # +1: the cells' own extent
+            continue
+        big, sm = (ra, rb) if area[ra] >= area[rb] else (rb, ra)
+        parent[sm] = big
+        members[big] = members.get(big, [big]) + members.pop(sm, [sm])
+    roots = np.array([root(i) for i in range(n + 1)])
+    merged = np.flatnonzero(roots != np.arange(n + 1))
+    keep = np.flatnonzero((roots == np.arange(n + 1)) & (np.arange(n + 1) > 0))
+    new = np.zeros(n + 1, np.int32)
+    new[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
+    lut = new[roots]
+    touched = set(roots[merged].tolist())
+    faces = {
+        int(new[k]): f
+        for k, f in faces.items()
+        if k not in touched and new[k] > 0 and roots[k] == k
+    }
+    return lut[labels], faces, int(merged.size)
+
+
+def attach_map(labels, reach_cells):
+    """Labels grown into the background by up to ``reach_cells`` (nearest segment), float32.
+
+    The map perceive looks object points up in (:func:`perception._heightmap_jit.cell_labels`):
+    points within the reach of a segment belong to it.
+    """
+    import cv2
+
+    inside = labels > 0
+    if not inside.any():
+        return labels.astype(np.float32)
+    dist, near = cv2.distanceTransformWithLabels(
+        _u8(~inside), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    lut = np.zeros(int(near.max()) + 1, np.float32)
+    lut[near[inside]] = labels[inside]
+    return np.where(dist <= reach_cells, lut[near], 0.0).astype(np.float32)
 
 
 def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):

@@ -23,6 +23,7 @@ __all__ = [
     "render_prisms",
     "add_depth_noise",
     "random_prisms",
+    "WRIST_DEPTH_NOISE",
 ]
 
 
@@ -182,6 +183,16 @@ def render_prisms(
     if return_labels:
         return depth, label.reshape(int(height), int(width))
     return depth
+
+
+# Depth noise (z, 1 sigma, m) of a wrist RGB-D sensor at shelf range, the default of episodes
+# and benchmarks. The Kinova Gen3's wrist module carries an Intel RealSense D410 (active
+# stereo, baseline B = 55 mm, f = 640 px at 1280x720); stereo depth RMS error grows as
+# z^2 * d / (f * B) with a subpixel disparity error d of about 0.08 px (Intel's figure for
+# well-textured scenes), i.e. 1.8 mm at the 0.9 m from the observation pose to the board
+# (the shelf's objects are at 0.6-1.1 m): 2 mm, applied uniformly to every pixel (the model
+# of add_depth_noise; pessimistic for the nearer tops).
+WRIST_DEPTH_NOISE = 0.002
 
 
 def add_depth_noise(depth, sigma=0.0, dropout=0.0, rng=None):

@@ -300,6 +300,12 @@ class FittedObject:
         Observed outline (world ``xy``) the fit used.
     reliable : ndarray, shape (n,), bool
         Outline points not on an occlusion edge.
+    parts : tuple of Superellipse
+        The obstacles this object hands the planner (world ``xy``): together they contain
+        every observed point of the object, grown by the bounds of
+        :mod:`perception._obstacles` (one part, or a few where one superellipse is a poor
+        model). ``sq`` is the top-face estimate (accuracy, the grasped object's shape);
+        ``parts`` are what is safe to plan around.
     """
 
     sq: object
@@ -308,9 +314,15 @@ class FittedObject:
     mask: np.ndarray = field(repr=False)
     contour: np.ndarray = field(repr=False)
     reliable: np.ndarray = field(repr=False)
+    parts: tuple = ()
 
     def to_dict(self):
-        return {"sq": self.sq.to_dict(), "height": self.height, "quality": self.quality.to_dict()}
+        return {
+            "sq": self.sq.to_dict(),
+            "height": self.height,
+            "quality": self.quality.to_dict(),
+            "parts": [p.to_dict() for p in self.parts],
+        }
 
 
 @dataclass(frozen=True)
@@ -328,7 +340,7 @@ class PerceptionResult:
         Blobs dropped as smaller than ``params.min_blob_area``.
     timings : dict of str -> float
         Seconds per stage (``backproject``, ``plane``, ``filter``, ``heightmap``, ``segment``,
-        ``fit``, ``total``).
+        ``fit``, ``obstacles``, ``total``).
     label_image : ndarray, shape (H, W), int32
         ``-1`` no data, ``0`` shelf or ignored, ``k + 1`` object ``k``.
     heightmap : HeightMap or None
@@ -351,6 +363,17 @@ class PerceptionResult:
     def superellipses(self):
         """The fitted footprints, list of Superellipse."""
         return [o.sq for o in self.objects]
+
+    @property
+    def obstacles(self):
+        """What the planner must avoid: every part of every object, tuple of Superellipse
+        (see :attr:`FittedObject.parts`; ``obstacle_owner`` gives each one's object)."""
+        return tuple(p for o in self.objects for p in o.parts)
+
+    @property
+    def obstacle_owner(self):
+        """Index into ``objects`` of each of :attr:`obstacles`, tuple of int."""
+        return tuple(i for i, o in enumerate(self.objects) for _ in o.parts)
 
     @property
     def nothing_seen(self):

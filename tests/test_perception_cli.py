@@ -23,7 +23,10 @@ def test_perceive_cli_missing_output_dir_exits_2(tmp_path):
 def test_perceive_cli_simulated_scene(tmp_path):
     pytest.importorskip("pybullet")
     out, png = tmp_path / "p.json", tmp_path / "p.png"
-    code = main(["perceive", "--seed", "0", "--json", str(out), "--png", str(png)])
+    # Superellipse prisms only: the accuracy asserted below is against superellipse truth.
+    code = main(
+        ["perceive", "--seed", "0", "--objects", "sq", "--json", str(out), "--png", str(png)]
+    )
     assert code == 0
     data = json.loads(out.read_text())
     objs = data["result"]["objects"]
