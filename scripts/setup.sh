@@ -27,4 +27,4 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
 fi
 
 .venv/bin/python -m perception._warmup
-.venv/bin/python -c "from retrieval.planning._lattice import warm_up; warm_up()"
+.venv/bin/python -c "from retrieval.planning._cspace import warm_up; warm_up()"

@@ -90,7 +90,9 @@ def test_plot_from_episode_json(default_cli_run, tmp_path):
 
 @pytest.mark.parametrize("seed", GENERATED_SEEDS)
 def test_generated_scene_succeeds_with_zero_contacts(seed):
-    r = run_episode(seed=seed, image_size=SIZE)
+    # The superellipse-prism scenes of these seeds (generated scenes now default to a mix
+    # with pybullet_data meshes, see the mixed batch for those).
+    r = run_episode(seed=seed, image_size=SIZE, objects="sq")
     d = json.loads(json.dumps(r.to_dict(), allow_nan=False))
     assert d["ground_truth_feasible"]
     _assert_clean_success(d)
@@ -107,10 +109,18 @@ def test_no_feasible_exit_fails_with_the_planners_reason():
 
 def test_regression_obstacle_shifted_2cm_reports_the_contact():
     """The planner is fed the block 2 cm higher than it is: it then looks clear of the straight
-    way out, the plan runs through the real block, and the simulator must report it."""
-    honest = run_episode(detour_scene(), image_size=SIZE)
+    way out, the plan runs through the real block, and the simulator must report it. The
+    shortest roadmap route (route_clearance 0) takes that straight way; the default widest
+    route happens to clear the real block too, which would not test the contact reporting."""
+    opts = {"route_clearance": 0.0}
+    honest = run_episode(detour_scene(), image_size=SIZE, planner_options=opts)
     assert honest.success, f"{honest.reason}: {honest.detail}"
-    r = run_episode(detour_scene(), image_size=SIZE, obstacle_offsets={"block": (0.0, 0.02)})
+    r = run_episode(
+        detour_scene(),
+        image_size=SIZE,
+        obstacle_offsets={"block": (0.0, 0.02)},
+        planner_options=opts,
+    )
     assert not r.success
     assert r.reason == "contact_during_execution", r.detail
     assert "block" in {c["body_b"] for c in r.execution["contacts"]}

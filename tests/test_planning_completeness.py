@@ -10,11 +10,8 @@ import numpy as np
 import pytest
 
 from retrieval.planning import REASONS, builtin_scenario, plan
-from retrieval.planning._lattice import (
-    _exact_clearance,
-    lattice_search,
-    lower_bound_clearance,
-)
+from retrieval.planning._cspace import _exact_clearance, lower_bound_clearance
+from retrieval.planning._lattice import lattice_search
 from retrieval.validation import check_path
 from tests._fixtures_planning import (
     goal_touching_scene,

@@ -28,8 +28,9 @@ from dataclasses import dataclass, field, replace
 
 from retrieval.planning._certificate import infeasibility_certificate
 from retrieval.planning._collision import resolution
-from retrieval.planning._lattice import lattice_search, shortcut_path
+from retrieval.planning._lattice import lattice_search
 from retrieval.planning._ompl import plan_ompl
+from retrieval.planning._shortcut import shortcut_path
 from retrieval.validation import check_path
 
 __all__ = ["escalate", "STAGES"]
