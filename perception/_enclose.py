@@ -1,4 +1,4 @@
-"""Smallest enclosing superellipses of planar point sets (NumPy only, batched).
+"""Smallest enclosing superellipses of planar point sets (compiled, batched).
 
 A superellipse contains a point set exactly when it contains the set's convex hull (it is
 convex), and scaling its semi-axes by ``s`` about its centre scales its radial gauge ``N`` by
@@ -10,53 +10,49 @@ Candidates per point set: the hull's bounding rectangles at ``n_angles`` orienta
 orientation of its minimum-area bounding rectangle (which has a side along a hull edge:
 rotating calipers) and at the given start angles, with their centres, aspect ratios around
 the rectangle's, and exponents from :data:`EPS_GRID`; and every given start superellipse
-(e.g. a least-squares fit of the outline), scaled as it is. All candidates of all point sets
-are scored in one array expression. Used for the obstacles perception hands the planner
-(:mod:`perception._obstacles`) and for the bounding superellipse of mesh objects
-(:mod:`robots._mesh`).
+(e.g. a least-squares fit of the outline), scaled as it is. The search runs in
+:func:`perception._enclose_kernels.enclose_sets`, one compiled call for all sets of a batch.
+Used for the obstacles perception hands the planner (:mod:`perception._obstacles`) and for
+the bounding superellipse of mesh objects (:mod:`robots._mesh`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import gamma
 
+from perception import _enclose_kernels as _k
 from retrieval.errors import ValidationError
-from retrieval.geometry import Superellipse, gauge_local
+from retrieval.geometry import Superellipse
 
-__all__ = ["EPS_GRID", "enclose", "enclose_batch", "superellipse_area", "hull_points"]
+__all__ = ["EPS_GRID", "enclose", "enclose_batch", "enclose_arrays", "hull_points"]
 
 # Box-like to elliptic: rounder exponents than 1 (towards the diamond) never enclose a
 # shelf object's hull with less area than a rounder candidate of the same box.
 EPS_GRID = np.array([0.1, 0.4, 0.7, 1.0])
 # Aspect ratio factors around each bounding rectangle's own aspect.
 _RATIOS = np.array([1 / 1.15, 1.0, 1.15])
-# Ratio of the superellipse area to 4ab, on the exponent grid (closed form).
-_MIN_AXIS = 1e-4
-
-
-def superellipse_area(a, b, eps):
-    """Area ``4 a b Gamma(1 + eps/2)^2 / Gamma(1 + eps)``, element-wise (any shapes)."""
-    eps = np.asarray(eps, float)
-    return 4.0 * np.asarray(a) * np.asarray(b) * gamma(1 + eps / 2) ** 2 / gamma(1 + eps)
+# The coarse family: for comparing candidates (e.g. splits), not for the final shapes.
+_COARSE = (np.array([0.1, 0.7]), np.array([1.0]))
+_NO_GROWTH = (np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.zeros((1, 2)))
 
 
 def hull_points(points):
-    """Vertices of the convex hull of a point set, shape (k, 2) (all points if degenerate).
+    """Vertices of the convex hull of a point set, counter-clockwise.
 
     Parameters
     ----------
     points : array-like, shape (n, 2)
-    """
-    from scipy.spatial import ConvexHull, QhullError
 
+    Returns
+    -------
+    ndarray, shape (k, 2)
+        Without repeated or collinear vertices (``k = 2`` for collinear points, 1 for
+        coincident ones, 0 for none).
+    """
     pts = np.asarray(points, float).reshape(-1, 2)
-    if len(pts) < 3:
-        return pts
-    try:
-        return pts[ConvexHull(pts).vertices]
-    except QhullError:  # collinear or repeated points: the set is its own hull
-        return pts
+    if not np.all(np.isfinite(pts)):
+        raise ValidationError("points", f"shape {pts.shape}", "expected finite coordinates")
+    return _k.convex_hull(np.ascontiguousarray(pts))
 
 
 def _check(points, i):
@@ -66,23 +62,79 @@ def _check(points, i):
     return pts
 
 
-def _rect_angles(sets):
-    """Angle in ``[0, pi/2)`` of each set's minimum-area bounding rectangle, shape (S,)
-    (rotating calipers on the hull, ``cv2.minAreaRect``)."""
-    import cv2
+def _start_rows(starts, n_set):
+    """Starts as rows ``(a, b, eps, cx, cy, theta)``, shape (M, 6), and offsets (n_set + 1,)."""
+    if starts is None:
+        return np.zeros((0, 6)), np.zeros(n_set + 1, np.int64)
+    starts = [list(s or []) for s in starts]
+    if len(starts) != n_set:
+        raise ValidationError("starts", len(starts), f"expected {n_set} lists")
+    rows, off = [], [0]
+    for i, ss in enumerate(starts):
+        for sq in ss:
+            if not isinstance(sq, Superellipse):
+                raise ValidationError(f"starts[{i}]", type(sq).__name__, "expected Superellipse")
+            rows.append((sq.a, sq.b, sq.eps, sq.center[0], sq.center[1], sq.theta))
+        off.append(len(rows))
+    return np.array(rows, float).reshape(-1, 6), np.array(off, np.int64)
 
-    out = np.empty(len(sets))
-    for i, p in enumerate(sets):
-        if len(p) < 3:
-            out[i] = 0.0
-            continue
-        _c, _wh, ang = cv2.minAreaRect(np.ascontiguousarray(p, np.float32))
-        out[i] = np.mod(np.radians(ang), 0.5 * np.pi)
-    return out
+
+def enclose_arrays(P, off, st, st_off, n_angles=6, coarse=False, growth=None):
+    """:func:`enclose_batch` on packed arrays, without building Superellipse objects.
+
+    Parameters
+    ----------
+    P : ndarray, shape (N, 2)
+        Finite points of all sets; set ``i`` is ``P[off[i]:off[i + 1]]`` (not empty).
+    off : ndarray of int, shape (S + 1,)
+    st : ndarray, shape (M, 6)
+        Start superellipses ``(a, b, eps, cx, cy, theta)`` (valid shapes); set ``i`` has
+        ``st[st_off[i]:st_off[i + 1]]``.
+    st_off : ndarray of int, shape (S + 1,)
+    n_angles : int
+        Bounding-rectangle orientations tried in ``[0, pi/2)`` besides the starts' angles.
+    coarse : bool
+        Two exponents and the rectangles' own aspect only: 6x fewer candidates, for ranking
+        alternatives (the result still contains its set, with some more area).
+    growth : tuple, optional
+        ``(dirs (S, 2), exts (S,), deltas (S,), poly (m, 2))``: each set's hull is extended by
+        ``exts`` along the unit ``dirs`` on its far side and grown by ``deltas`` times the
+        polygon ``poly`` (circumscribing the unit disk) before it is enclosed.
+
+    Returns
+    -------
+    out : ndarray, shape (S, 7)
+        ``(a, b, eps, cx, cy, theta, area)`` per set.
+    perimeter : ndarray, shape (S,)
+        Perimeter of each (grown) hull.
+    """
+    n_angles = int(n_angles)
+    if n_angles < 1:
+        raise ValidationError("n_angles", n_angles, "expected >= 1")
+    eps_grid, ratios = _COARSE if coarse else (EPS_GRID, _RATIOS)
+    base = np.linspace(0.0, 0.5 * np.pi, n_angles, endpoint=False)
+    dirs, exts, deltas, poly = _NO_GROWTH if growth is None else growth
+    return _k.enclose_sets(
+        np.ascontiguousarray(P, float),
+        np.asarray(off, np.int64),
+        growth is not None,
+        np.ascontiguousarray(dirs, float),
+        np.ascontiguousarray(exts, float),
+        np.ascontiguousarray(deltas, float),
+        np.ascontiguousarray(poly, float),
+        base,
+        eps_grid,
+        ratios,
+        np.ascontiguousarray(st, float),
+        np.asarray(st_off, np.int64),
+    )
 
 
-# The coarse family: for comparing candidates (e.g. splits), not for the final shapes.
-_COARSE = (np.array([0.1, 0.7]), np.array([1.0]))
+def as_superellipse(row):
+    """The Superellipse of one result row ``(a, b, eps, cx, cy, theta, ...)``."""
+    return Superellipse(
+        float(row[0]), float(row[1]), float(row[2]), (float(row[3]), float(row[4])), float(row[5])
+    )
 
 
 def enclose_batch(point_sets, starts=None, n_angles=6, coarse=False):
@@ -91,8 +143,7 @@ def enclose_batch(point_sets, starts=None, n_angles=6, coarse=False):
     Parameters
     ----------
     point_sets : list of array-like, each shape (n_i, 2)
-        Convex hull vertices in order (any points are contained, but the minimum-area
-        rectangle is searched over consecutive pairs: pass a hull, see :func:`hull_points`).
+        Any finite points (the search runs on their convex hull).
     starts : list of (list of Superellipse), optional
         Per set, superellipses to try as they are (scaled to contain the set).
     n_angles : int
@@ -111,65 +162,11 @@ def enclose_batch(point_sets, starts=None, n_angles=6, coarse=False):
     if n_set == 0:
         return []
     sets = [_check(p, i) for i, p in enumerate(point_sets)]
-    starts = [[] for _ in sets] if starts is None else [list(s or []) for s in starts]
-    if len(starts) != n_set:
-        raise ValidationError("starts", len(starts), f"expected {n_set} lists")
-    width = max(len(p) for p in sets)
-    # Padding repeats each set's first point: it changes no maximum.
-    P = np.stack([np.concatenate([p, np.repeat(p[:1], width - len(p), 0)]) for p in sets])
-    base = np.linspace(0.0, 0.5 * np.pi, int(n_angles), endpoint=False)
-    n_st = max(len(s) for s in starts)
-    # Angles per set: the grid, the minimum-area rectangle's and the starts' (padded with the
-    # rectangle's).
-    nb = len(base)
-    ang = np.zeros((n_set, nb + 1 + n_st))
-    ang[:, :nb] = base
-    ang[:, nb] = _rect_angles(sets)
-    for i, s in enumerate(starts):
-        ang[i, nb + 1 :] = [sq.theta for sq in s] + [ang[i, nb]] * (n_st - len(s))
-    c, s_ = np.cos(ang), np.sin(ang)
-    # Coordinates along each angle's axes: (set, angle, point).
-    pu = c[..., None] * P[:, None, :, 0] + s_[..., None] * P[:, None, :, 1]
-    pv = -s_[..., None] * P[:, None, :, 0] + c[..., None] * P[:, None, :, 1]
-    lo_u, hi_u = pu.min(-1), pu.max(-1)
-    lo_v, hi_v = pv.min(-1), pv.max(-1)
-    half_u = np.maximum(0.5 * (hi_u - lo_u), _MIN_AXIS)
-    half_v = np.maximum(0.5 * (hi_v - lo_v), _MIN_AXIS)
-    du = pu - 0.5 * (lo_u + hi_u)[..., None]
-    dv = pv - 0.5 * (lo_v + hi_v)[..., None]
-    # Candidates (set, angle, ratio, eps, point) in normalized local coordinates.
-    eps_grid, ratios = _COARSE if coarse else (EPS_GRID, _RATIOS)
-    r = np.sqrt(ratios)
-    au = half_u[..., None] / r  # (set, angle, ratio)
-    bv = half_v[..., None] * r
-    tu = du[:, :, None, None, :] / au[..., None, None]  # (set, angle, ratio, 1, point)
-    tv = dv[:, :, None, None, :] / bv[..., None, None]
-    e = eps_grid[:, None, None]  # (eps, 1, 1): gauge_local reads eps[..., 0]
-    scale = gauge_local(np.stack(np.broadcast_arrays(tu, tv), -1), e).max(-1)
-    area = superellipse_area(scale * au[..., None], scale * bv[..., None], eps_grid)
-    flat = area.reshape(n_set, -1)
-    k = np.argmin(flat, axis=1)
-    out = []
-    for i in range(n_set):
-        ia, ir, ie = np.unravel_index(k[i], area.shape[1:])
-        sc = scale[i, ia, ir, ie] * (1 + 1e-9)
-        th = ang[i, ia]
-        cu = 0.5 * (lo_u[i, ia] + hi_u[i, ia])
-        cv = 0.5 * (lo_v[i, ia] + hi_v[i, ia])
-        centre = (cu * c[i, ia] - cv * s_[i, ia], cu * s_[i, ia] + cv * c[i, ia])
-        best = Superellipse(
-            float(sc * au[i, ia, ir]), float(sc * bv[i, ia, ir]), float(eps_grid[ie]), centre, th
-        )
-        best_area = flat[i, k[i]]
-        # The starts as they are, scaled to contain the set.
-        for sq in starts[i]:
-            g = float(np.max(sq.gauge(sets[i]))) * (1 + 1e-9)
-            a_st = superellipse_area(sq.a * g, sq.b * g, sq.eps)
-            if a_st < best_area:
-                best = Superellipse(sq.a * g, sq.b * g, sq.eps, sq.center, sq.theta)
-                best_area = a_st
-        out.append(best)
-    return out
+    st, st_off = _start_rows(starts, n_set)
+    off = np.zeros(n_set + 1, np.int64)
+    off[1:] = np.cumsum([len(p) for p in sets])
+    out, _per = enclose_arrays(np.concatenate(sets), off, st, st_off, n_angles, coarse)
+    return [as_superellipse(r) for r in out]
 
 
 def enclose(points, starts=(), n_angles=6):

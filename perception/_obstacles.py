@@ -29,7 +29,7 @@ sides, projected onto the shelf plane), in four steps:
    the prism-like objects of ``benchmarks/bench_real_objects.py`` stick out by 0-0.2 mm at
    sigma = 2 mm).
 4. **Conservative fit.** The smallest candidate superellipse containing the grown hull
-   (:func:`perception._enclose.enclose_batch`; the top-face fit, scaled to contain it, is a
+   (:func:`perception._enclose.enclose_arrays`; the top-face fit, scaled to contain it, is a
    candidate unless its quality is flagged). Where one superellipse is a poor model (its
    area exceeds :data:`SPLIT_RATIO` times the grown observed area, e.g. a mug with its
    handle, an L-shaped blob), the points are split in two by the line, across one of the
@@ -56,7 +56,9 @@ import math
 
 import numpy as np
 
-from perception._enclose import enclose_batch
+from perception._enclose import as_superellipse, enclose_arrays
+from perception._enclose_kernels import convex_hull
+from retrieval.errors import ValidationError
 
 __all__ = ["object_obstacles", "PRISM_COVER", "SPLIT_RATIO", "SPLIT_GAIN", "MAX_PARTS"]
 
@@ -85,10 +87,8 @@ _BAD_FIT = ("shape_mismatch", "rms", "not_converged")
 
 
 def _hull(points):
-    import cv2
-
-    h = cv2.convexHull(np.ascontiguousarray(points, np.float32))
-    return h.reshape(-1, 2).astype(float)
+    """Convex hull vertices (counter-clockwise) of points, shape (n, 2) -> (k, 2)."""
+    return convex_hull(np.ascontiguousarray(points, float))
 
 
 def _hull_area(h):
@@ -111,49 +111,71 @@ def _inside_convex(hull, pts, margin):
     return np.all(d * sgn[None] >= margin, axis=1)
 
 
-def _grown(hull, far_dir, ext, delta):
-    """The hull extended on its far side by ``ext`` along ``far_dir`` and grown by
-    ``delta`` (Minkowski sum with a circumscribing polygon), as hull vertices."""
-    pts = hull
-    if ext > 0:
-        c = hull.mean(axis=0)
-        far = hull[(hull - c) @ far_dir > 0]
-        pts = np.concatenate([hull, far + ext * far_dir])
-    pts = (pts[:, None, :] + delta * _POLY[None]).reshape(-1, 2)
-    return _hull(pts)
-
-
 class _Obj:
     """Working data of one segment: points, camera geometry, bounds."""
 
-    __slots__ = ("uv", "dir", "ext", "delta", "start", "fallback", "parts", "area_obs")
+    __slots__ = ("uv", "dir", "ext", "delta", "start", "parts", "area_obs")
 
-    def __init__(self, uv, d, ext, delta, start, fallback, area_obs):
-        self.uv, self.dir, self.ext, self.delta = uv, d, ext, delta
-        self.start, self.fallback, self.area_obs = start, fallback, area_obs
+    def __init__(self, uv, d, ext, delta, start, area_obs):
+        uv = np.ascontiguousarray(uv, float)
+        if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) == 0 or not np.isfinite(uv).all():
+            raise ValidationError("uv", f"shape {uv.shape}", "expected finite points (n>=1, 2)")
+        if not (math.isfinite(ext) and ext >= 0 and math.isfinite(delta) and delta >= 0):
+            raise ValidationError("ext, delta", (ext, delta), "expected finite and >= 0")
+        self.uv = uv
+        self.dir, self.ext, self.delta = d, ext, delta
+        self.start, self.area_obs = start, area_obs
         self.parts = None
 
 
 def _enclose_sets(objs, sets, coarse=False):
-    """Enclosing superellipses of point subsets ``sets``: (object index, point mask)."""
-    grown = []
-    starts = []
-    for i, sel in sets:
+    """Enclosing superellipses of the grown hulls of point subsets.
+
+    Parameters
+    ----------
+    objs : list of _Obj
+    sets : list of (int, ndarray of int or None)
+        Object index and the indices of its points in the subset (None: all of them).
+    coarse : bool
+        The coarse candidate family (for ranking splits).
+
+    Returns
+    -------
+    out : ndarray, shape (S, 7)
+        ``(a, b, eps, cx, cy, theta, area)`` per subset.
+    perimeter : ndarray, shape (S,)
+        Perimeter of each grown hull.
+    """
+    n = len(sets)
+    pts, st, st_off = [], [], np.zeros(n + 1, np.int64)
+    off = np.zeros(n + 1, np.int64)
+    dirs, exts, deltas = np.empty((n, 2)), np.empty(n), np.empty(n)
+    for j, (i, idx) in enumerate(sets):
         o = objs[i]
-        g = _grown(_hull(o.uv[sel]), o.dir, o.ext, o.delta)
-        grown.append(g)
+        p = o.uv if idx is None else o.uv[idx]
+        pts.append(p)
+        off[j + 1] = off[j] + len(p)
+        dirs[j], exts[j], deltas[j] = o.dir, o.ext, o.delta
         # The top-face fit is a candidate for the whole segment only.
-        whole = sel is None or bool(sel.all())
-        starts.append([o.start] if o.start is not None and whole else [])
-    return enclose_batch(grown, starts, coarse=coarse), grown
+        if o.start is not None and len(p) == len(o.uv):
+            sq = o.start
+            st.append((sq.a, sq.b, sq.eps, sq.center[0], sq.center[1], sq.theta))
+        st_off[j + 1] = len(st)
+    return enclose_arrays(
+        np.concatenate(pts),
+        off,
+        np.array(st, float).reshape(-1, 6),
+        st_off,
+        coarse=coarse,
+        growth=(dirs, exts, deltas, _POLY),
+    )
 
 
-def _poor(sq, area_obs, grown_hull, delta):
-    """Whether one superellipse models a part poorly: its area against the observed area
-    grown by ``delta`` (Steiner's formula with the hull's perimeter)."""
-    per = float(np.sum(np.linalg.norm(np.diff(grown_hull, axis=0, append=grown_hull[:1]), axis=1)))
-    need = area_obs + per * delta + math.pi * delta * delta
-    return sq.area() > SPLIT_RATIO * max(need, 1e-12)
+def _poor(area, area_obs, perimeter, delta):
+    """Whether one superellipse (of ``area``) models a part poorly: its area against the
+    observed area grown by ``delta`` (Steiner's formula with the grown hull's perimeter)."""
+    need = area_obs + perimeter * delta + math.pi * delta * delta
+    return area > SPLIT_RATIO * max(need, 1e-12)
 
 
 def _splits(uv):
@@ -179,7 +201,7 @@ def object_obstacles(objs_in, area_cells):
     objs_in : list of dict
         Per segment: ``uv`` (n, 2) plane points; ``dir`` (2,) unit horizontal viewing
         direction; ``ext`` (m) far-side extension; ``delta`` (m) growth; ``start``
-        (Superellipse in the plane frame or None); ``fallback`` (bool).
+        (Superellipse in the plane frame or None).
     area_cells : list of float
         Observed footprint area of each segment (m^2): its height-map cells.
 
@@ -189,69 +211,66 @@ def object_obstacles(objs_in, area_cells):
         The parts of each segment (plane frame), each containing its points grown.
     """
     objs = [
-        _Obj(o["uv"], o["dir"], o["ext"], o["delta"], o["start"], o["start"] is None, a)
+        _Obj(o["uv"], o["dir"], o["ext"], o["delta"], o["start"], a)
         for o, a in zip(objs_in, area_cells, strict=True)
     ]
     if not objs:
         return []
-    whole, grown = _enclose_sets(objs, [(i, None) for i in range(len(objs))])
-    # Work list of parts to examine: (object, point mask, sq, grown hull, area_obs, depth).
+    whole, per = _enclose_sets(objs, [(i, None) for i in range(len(objs))])
+    # Work list of parts to examine: (object, point indices, result row, grown perimeter,
+    # area_obs, depth).
     todo = []
-    for i, (o, sq, g) in enumerate(zip(objs, whole, grown, strict=True)):
+    for i, o in enumerate(objs):
         o.parts = []
-        todo.append((i, np.ones(len(o.uv), bool), sq, g, o.area_obs, 0))
+        todo.append((i, np.arange(len(o.uv)), whole[i], per[i], o.area_obs, 0))
     while todo:
         nxt, cand = [], []
-        for i, sel, sq, g, a_obs, depth in todo:
+        for i, idx, row, p, a_obs, depth in todo:
             o = objs[i]
             # Two levels of two-way splits: at most MAX_PARTS parts.
-            if depth >= 2 or sel.sum() < 16 or not _poor(sq, a_obs, g, o.delta):
-                o.parts.append(sq)
+            if depth >= 2 or len(idx) < 16 or not _poor(row[6], a_obs, p, o.delta):
+                o.parts.append(row)
                 continue
-            idx = np.flatnonzero(sel)
             masks = _splits(o.uv[idx])
             ok = (masks.sum(1) >= 8) & ((~masks).sum(1) >= 8)
             sub = masks[:, ::SPLIT_STRIDE]  # the points the split is scored on
             ok &= (sub.sum(1) >= 3) & ((~sub).sum(1) >= 3)
             if not ok.any():
-                o.parts.append(sq)
+                o.parts.append(row)
                 continue
-            cand.append((i, sel, sq, g, a_obs, depth, idx, masks[ok]))
+            cand.append((i, idx, row, a_obs, depth, masks[ok]))
         if not cand:
             break
         # Which split: scored on every SPLIT_STRIDE-th point (a choice, not a bound); the
         # chosen parts are then enclosed on all their points.
         sets = []
-        for i, _sel, _sq, _g, _a, _d, idx, masks in cand:
+        for i, idx, _row, _a, _d, masks in cand:
             sub = idx[::SPLIT_STRIDE]
             for m in masks[:, ::SPLIT_STRIDE]:
-                for side in (m, ~m):
-                    full = np.zeros(len(objs[i].uv), bool)
-                    full[sub[side]] = True
-                    sets.append((i, full))
-        sqs, _gs = _enclose_sets(objs, sets, coarse=True)
+                sets.append((i, sub[m]))
+                sets.append((i, sub[~m]))
+        scored, _per = _enclose_sets(objs, sets, coarse=True)
+        pair = scored[0::2, 6] + scored[1::2, 6]  # total area of each split
         k = 0
         chosen = []
-        for i, sel, sq, _g, a_obs, depth, idx, masks in cand:
+        for i, idx, row, a_obs, depth, masks in cand:
             n = len(masks)
-            areas = np.array([sqs[k + 2 * j].area() + sqs[k + 2 * j + 1].area() for j in range(n)])
-            j = int(np.argmin(areas))
-            k += 2 * n
-            if areas[j] > SPLIT_GAIN * sq.area():
-                objs[i].parts.append(sq)
+            j = int(np.argmin(pair[k : k + n]))
+            best = pair[k + j]
+            k += n
+            if best > SPLIT_GAIN * row[6]:
+                objs[i].parts.append(row)
                 continue
             for side in (masks[j], ~masks[j]):
-                full = np.zeros(len(objs[i].uv), bool)
-                full[idx[side]] = True
                 # Observed area split in proportion to the points (the cells are not
                 # split): enough for the poor-model test of the part.
-                chosen.append((i, full, a_obs * side.sum() / max(sel.sum(), 1), depth + 1))
+                chosen.append((i, idx[side], a_obs * side.sum() / max(len(idx), 1), depth + 1))
         if chosen:
-            part_sqs, part_gs = _enclose_sets(objs, [(i, m) for i, m, _a, _d in chosen])
-            for (i, m, a, d), psq, pg in zip(chosen, part_sqs, part_gs, strict=True):
-                nxt.append((i, m, psq, pg, a, d))
+            rows, pers = _enclose_sets(objs, [(i, ix) for i, ix, _a, _d in chosen])
+            for (i, ix, a, d), r, p in zip(chosen, rows, pers, strict=True):
+                nxt.append((i, ix, r, p, a, d))
         todo = nxt
-    return [o.parts for o in objs]
+    return [[as_superellipse(r) for r in o.parts] for o in objs]
 
 
 def obstacle_geometry(uv, heights, cam_uv, cam_h, f, h_top, band):

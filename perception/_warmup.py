@@ -40,6 +40,11 @@ def warm_up(seed=0):
         result = perceive(frame, K, T)
         if result.status != "ok":
             raise RuntimeError(f"warm-up frame not perceived: {result.status} {result.message}")
+    # The enclosing-superellipse kernels outside perceive's default path: without growth
+    # (episode bodies, mesh bounds: perception._enclose.enclose) and the hull alone.
+    from perception._enclose import enclose, hull_points
+
+    enclose(hull_points(rng.normal(0.0, 0.02, (32, 2))))
     return time.perf_counter() - t
 
 
