@@ -169,7 +169,11 @@ def _sampling(q, budget):
     tic = time.perf_counter()
     limit = q.remaining(budget)
     limit = budget if limit is None else min(limit, budget)
-    res = plan_ompl(scn, planner="rrtconnect", time_limit=limit, seed=0)
+    step, _ = resolution(scn)
+    # The checker's margin: the query's safety margin (the path must keep it, as the lattice's
+    # do), at least half a validation step (what the benchmark's OMPL runs keep).
+    margin = max(q.roadmap.options["safety_margin"], 0.5 * step)
+    res = plan_ompl(scn, planner="rrtconnect", time_limit=limit, seed=0, margin=margin)
     q.details["sampling"] = {
         "planner": "rrtconnect",
         "time_s": res.time_s,
@@ -180,8 +184,9 @@ def _sampling(q, budget):
         q.timed("sampling", tic)
         q.notes.append(f"RRT-Connect found no path in {res.time_s:.1f} s")
         return None
-    step, _ = resolution(scn)
-    poses = shortcut_path(scn, res.poses, 2.0 * step, q.deadline)
+    poses = shortcut_path(
+        scn, res.poses, 2.0 * step, q.deadline, q.roadmap.options["safety_margin"]
+    )
     q.timed("sampling", tic)
     return q.validated(
         "sampling", [("rrtconnect+shortcut", poses), ("rrtconnect", res.poses)], res.poses

@@ -600,8 +600,8 @@ def plan(
         the default; 0: the paper's shortest route). See ``retrieval/planning/_route.py``.
     escalate : bool
         Hand roadmap failures to the complete stage (default). False: the paper's roadmap alone
-        (its failures are then ``no_path`` / ``validation_failed``, never a claimed cause);
-        e.g. for a ladder of safety margins, where only the last rung needs completeness.
+        (its failures are then ``no_path`` / ``validation_failed``, never a claimed cause),
+        e.g. to compare with the paper's method or for a fast, incomplete answer.
 
     Returns
     -------
