@@ -81,7 +81,10 @@ class _Conv:
             s.setY(float(row[1]))
             # OMPL's SO(2) assumes [-pi, pi): an unwrapped yaw breaks its distance (a goal 2 pi
             # off was once "reached" at the wrong place).
-            s.setYaw(float((row[2] + np.pi) % (2 * np.pi) - np.pi))
+            yaw = (row[2] + np.pi) % (2 * np.pi) - np.pi
+            # A heading a few ulps below -pi wraps to +pi, outside [-pi, pi): OMPL then
+            # rejects the start ("start tree could not be initialized").
+            s.setYaw(float(yaw - 2 * np.pi if yaw >= np.pi else yaw))
         else:
             s.setXYZ(float(row[0]), float(row[1]), float(row[2]))
             q = np.asarray(row[3:7], float)
