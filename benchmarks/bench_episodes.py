@@ -12,9 +12,21 @@ safety margin 0 and with the default margin, then reports:
   default margin on the same seeds;
 * median episode time by stage.
 
+With ``--timing`` it measures throughput instead (issue 19):
+
+* ``retrieval episode --no-video`` on the default scene as separate processes (wall time,
+  process start, report and figure included), median of ``--repeat`` runs;
+* ``--episodes`` generated seeds in one warm process, the way a batch worker runs them
+  (simulator reused, kernels loaded): median time per stage, and the execution speed in
+  simulated seconds per wall second and per CPU second (the CPU figure is what the code costs
+  when the machine is shared);
+* the video's cost: frames rendered per second at 640x480 and 320x240, and one execution with
+  and without recording.
+
 Usage::
 
     .venv/bin/python benchmarks/bench_episodes.py --episodes 40 --workers 2 --out /tmp/bench_ep
+    .venv/bin/python benchmarks/bench_episodes.py --timing --episodes 10 --repeat 3
 """
 
 from __future__ import annotations
@@ -22,6 +34,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +68,11 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--image-size", type=int, nargs=2, default=(640, 480))
     ap.add_argument("--out", default="/tmp/bench_episodes")
+    ap.add_argument("--timing", action="store_true", help="throughput instead (see above)")
+    ap.add_argument("--repeat", type=int, default=3, help="--timing: CLI runs of the default")
     args = ap.parse_args(argv)
+    if args.timing:
+        return timing(args)
 
     from retrieval.episode import (
         DEFAULT_SAFETY_MARGIN,
@@ -119,6 +138,100 @@ def main(argv=None):
     (out / "bench_summary.json").write_text(
         json.dumps({k: v[1] for k, v in results.items()}, indent=2, default=str)
     )
+
+
+# -- throughput (--timing) -------------------------------------------------------------------
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _median(v):
+    v = [x for x in v if x is not None]
+    return float(np.median(v)) if v else float("nan")
+
+
+def _cli_runs(repeat, out):
+    walls = []
+    for k in range(repeat):
+        cmd = [sys.executable, "-m", "retrieval", "episode", "--no-video", "--out", f"{out}/{k}"]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=ROOT, check=False, capture_output=True)
+        walls.append(time.perf_counter() - t0)
+        rep = json.loads(Path(f"{out}/{k}/report.json").read_text())
+        t = rep["times"]
+        print(
+            f"  run {k}: {walls[-1]:.2f} s wall ("
+            + ", ".join(f"{s} {v:.2f}" for s, v in t.items() if v is not None)
+            + ")"
+        )
+    print(f"retrieval episode --no-video (default scene): median {_median(walls):.2f} s wall")
+
+
+def _warm_episodes(seeds, image_size):
+    import robots._sim as sim_mod
+    from retrieval.episode import run_episode
+
+    sim_mod.set_reuse(True)
+    run_episode(seed=seeds[0], image_size=image_size)  # warm-up: imports, kernels, simulator
+    stages, rates, cpu_rates, totals = {}, [], [], []
+    for seed in seeds:
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        d = run_episode(seed=seed, image_size=image_size).to_dict()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        totals.append(wall)
+        for k, v in d["times"].items():
+            stages.setdefault(k, []).append(v)
+        ex = d.get("execution") or {}
+        if ex.get("wall_time_s"):
+            rates.append(ex["sim_time_s"] / ex["wall_time_s"])
+            # CPU share of the execution, assumed the episode's CPU/wall ratio.
+            cpu_rates.append(ex["sim_time_s"] / (ex["wall_time_s"] * cpu / wall))
+        print(
+            f"  seed {seed}: {wall:.2f} s wall, {cpu:.2f} s CPU,"
+            f" {d['reason'] or 'success'}, execute {d['times'].get('execute') or 0:.2f} s"
+        )
+    sim_mod.set_reuse(False)
+    print(f"warm worker, {len(seeds)} generated seeds: median {_median(totals):.2f} s per episode")
+    print("  median stage times: " + ", ".join(f"{k} {_median(v):.2f}s" for k, v in stages.items()))
+    print(
+        f"  execution: median {_median(rates):.1f}x real time per wall second,"
+        f" {_median(cpu_rates):.1f}x per CPU second"
+    )
+
+
+def _video_cost():
+    import robots
+    from tests._fixtures_robots import corridor_scene, straight_path
+
+    sc = corridor_scene(0.07)
+    with robots.Simulation(sc) as sim:
+        for w, h in ((640, 480), (320, 240)):
+            sim.render_view(w, h)  # warm-up
+            n = 10
+            t0 = time.perf_counter()
+            for _ in range(n):
+                sim.render_view(w, h)
+            fps = n / (time.perf_counter() - t0)
+            print(f"video frames (TinyRenderer, path overlay) {w}x{h}: {fps:.1f} per second")
+    path = straight_path(sc, x_end=0.50)
+    for label, video in (("no video", None), ("video 480x360 @30fps", "/tmp/bench_video.mp4")):
+        with robots.Simulation(sc) as sim:
+            rep = sim.execute_se2_path(path, speed=0.1, video=video)
+        print(
+            f"execution {label}: {rep.sim_time_s:.2f} s simulated in {rep.wall_time_s:.2f} s"
+            f" ({rep.video_frames} frames)"
+        )
+
+
+def timing(args):
+    import tempfile
+
+    sys.path.insert(0, str(ROOT))
+    with tempfile.TemporaryDirectory() as tmp:
+        _cli_runs(args.repeat, tmp)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    _warm_episodes(seeds, tuple(args.image_size))
+    _video_cost()
 
 
 if __name__ == "__main__":

@@ -181,11 +181,14 @@ def settle_scene(scene, duration=0.5, time_step=1 / 240):
         objs, moved = [], 0.0
         for o, b in zip(scene.objects, bodies, strict=True):
             pos, quat = p.getBasePositionAndOrientation(b, physicsClientId=cid)
+            x0, y0 = o.pose[:2]
+            moved = max(moved, float(np.hypot(pos[0] - x0, pos[1] - y0)))
+            if o.kind == "mesh":
+                # The full settled pose: a mesh may tilt as it settles, and its footprint is
+                # the projection at that pose.
+                objs.append(o.with_pose3d(pos, quat))
+                continue
             yaw = float(Rotation.from_quat(quat).as_euler("ZYX")[0])
-            moved = max(
-                moved,
-                float(np.hypot(pos[0] - o.footprint.center[0], pos[1] - o.footprint.center[1])),
-            )
             objs.append(o.with_pose(pos[0], pos[1], yaw))
     finally:
         p.disconnect(physicsClientId=cid)
@@ -201,6 +204,50 @@ def _random_shape(rng, kind):
     return a, b, eps
 
 
+OBJECT_MIXES = ("sq", "mesh", "mixed")
+# Probability that a neighbour is a mesh object, per mix.
+_MESH_PROBABILITY = {"sq": 0.0, "mesh": 1.0, "mixed": 0.5}
+# Largest horizontal extent of a mesh object (m): the size range of the superellipse
+# obstacles (semi-axes 2.5-5 cm, so 5-10 cm across), a little smaller at the top so that
+# elongated meshes (jenga block, domino) do not outgrow them.
+MESH_EXTENT = (0.05, 0.09)
+# The jenga block lies flat (3:1:0.6): at the common extents it would be 1-1.6 cm tall, of
+# which the perception height threshold (8-10 mm) leaves almost nothing; drawn longer, it is
+# 1.8-2.6 cm tall, like a real block on its side.
+_MESH_EXTENT_KIND = {"jenga": (0.09, 0.13)}
+
+
+def _draw_mesh(rng_m):
+    """A mesh name and scale for one neighbour (from the mesh stream ``rng_m``)."""
+    from robots._mesh import BLOB_IDS, MESH_KINDS, mesh_extent
+    from robots._world import mesh_rest_quat
+
+    kind = MESH_KINDS[int(rng_m.integers(len(MESH_KINDS)))]
+    mesh = f"blob/{int(rng_m.choice(BLOB_IDS)):03d}" if kind == "blob" else kind
+    rest = mesh_rest_quat(mesh)
+    lo, hi = _MESH_EXTENT_KIND.get(kind, MESH_EXTENT)
+    scale = float(rng_m.uniform(lo, hi)) / mesh_extent(mesh, rest)
+    return mesh, scale, rest
+
+
+def _mesh_at(name, mesh, scale, rest, centre, theta, z_board):
+    """The mesh object whose bounding superellipse at rest (body at the origin, yaw 0),
+    turned by ``theta`` and moved to ``centre``, is where the drawn shape was; resting 1 mm
+    above the board (it settles onto it)."""
+    from scipy.spatial.transform import Rotation
+
+    from robots._mesh import bounding_superellipse, mesh_footprint
+
+    polys, (z_low, _) = mesh_footprint(mesh, scale, (0.0, 0.0, 0.0), rest)
+    e0 = bounding_superellipse(polys)
+    yaw = float(theta) - e0.theta
+    c, s = np.cos(yaw), np.sin(yaw)
+    off = np.array([[c, -s], [s, c]]) @ np.asarray(e0.center)
+    xy = np.asarray(centre, float) - off
+    quat = (Rotation.from_euler("z", yaw) * Rotation.from_quat(rest)).as_quat()
+    return SceneObject.from_mesh(name, mesh, scale, (xy[0], xy[1], z_board - z_low + 0.001), quat)
+
+
 def generate_scene(
     seed,
     n_objects=8,
@@ -209,6 +256,7 @@ def generate_scene(
     max_tries=400,
     settle=True,
     name=None,
+    objects="mixed",
 ):
     """A seeded cluttered shelf with a target that has a way out.
 
@@ -226,6 +274,14 @@ def generate_scene(
         Whole-scene attempts before giving up.
     settle : bool
         Settle the objects in PyBullet and keep the settled poses.
+    objects : {"sq", "mesh", "mixed"}
+        The neighbours: superellipse prisms, boxes and cylinders only (``"sq"``: the scenes
+        of earlier versions, draw for draw), ``pybullet_data`` meshes only (``"mesh"``), or
+        each a mesh with probability 1/2 (``"mixed"``, the default). Meshes are drawn from
+        :data:`robots._mesh.MESH_KINDS` with equal probability (``blob``: random_urdfs
+        000-499), scaled to a largest horizontal extent in :data:`MESH_EXTENT`, at their
+        resting orientation (:func:`robots._world.mesh_rest_quat`) and a drawn yaw. The
+        target is always a superellipse prism.
 
     Properties guaranteed (checked, else the attempt is redrawn): footprints inside the walls
     and pairwise >= 2 mm apart (>= 4 mm from the target); at least one obstacle pair with a gap
@@ -240,8 +296,13 @@ def generate_scene(
         raise ValidationError("n_objects", n_objects, "expected an integer in 1..20")
     if not 0 <= narrow_fraction <= 1:
         raise ValidationError("narrow_fraction", narrow_fraction, "expected a probability")
+    if objects not in OBJECT_MIXES:
+        raise ValidationError("objects", objects, f"expected one of {OBJECT_MIXES}")
     seed = int(seed)
     rng = np.random.default_rng(seed)
+    # Meshes come from their own stream, so that "sq" scenes are those of earlier versions.
+    rng_m = np.random.default_rng([seed, 1])
+    p_mesh = _MESH_PROBABILITY[objects]
     shelf = shelf or ShelfSpec()
     kinds = ("superellipse", "box", "cylinder")
     for _attempt in range(int(max_tries)):
@@ -252,13 +313,19 @@ def generate_scene(
         target = Superellipse(ta, tb, teps, (tx, ty), rng.uniform(-np.pi, np.pi))
         if not _inside(target, shelf, 0.002):
             continue
-        shapes, kinds_out = [], []
+        shapes, kinds_out, meshes = [], [], []
         for _ in range(50 * n_objects):
             if len(shapes) == n_objects:
                 break
             kind = str(rng.choice(kinds, p=[0.6, 0.2, 0.2]))
             a, b, eps = _random_shape(rng, kind)
             th = 0.0 if kind == "cylinder" else rng.uniform(-np.pi, np.pi)
+            mesh = None
+            if p_mesh > 0 and rng_m.random() < p_mesh:
+                mesh = _draw_mesh(rng_m)
+                e0 = _mesh_at("m", *mesh, (0.0, 0.0), 0.0, shelf.z_board).footprint
+                a, b, eps, kind = e0.a, e0.b, e0.eps, "mesh"
+                th = rng.uniform(-np.pi, np.pi)
             if shapes and rng.random() < narrow_fraction:
                 j = int(rng.integers(len(shapes)))
                 gap = rng.uniform(0.003, 2 * tb - 0.002)
@@ -274,25 +341,33 @@ def generate_scene(
                 x = rng.uniform(shelf.x_min + 0.25 * shelf.depth, shelf.x_max)
                 y = rng.uniform(shelf.y_min, shelf.y_max)
                 s = Superellipse(a, b, eps, (x, y), th)
+            if mesh is not None:
+                # The mesh placed where the drawn shape is; its own bounding superellipse
+                # (recomputed at that pose) is what the gaps are checked on.
+                mobj = _mesh_at(f"obj_{len(shapes)}", *mesh, s.center, s.theta, shelf.z_board)
+                s = mobj.footprint
             if not _inside(s, shelf, 0.002):
                 continue
             if _min_gap(s, shapes) < 0.002 or _min_gap(s, [target]) < 0.004:
                 continue
             shapes.append(s)
             kinds_out.append(kind)
+            meshes.append(None if mesh is None else mobj)
         if len(shapes) < n_objects:
             continue
         objs = [SceneObject("target", target, 0.33)]
-        objs += [
-            SceneObject(f"obj_{i}", s, float(rng.uniform(0.26, 0.31)), k)
-            for i, (s, k) in enumerate(zip(shapes, kinds_out, strict=True))
-        ]
+        for i, (s, k, m) in enumerate(zip(shapes, kinds_out, meshes, strict=True)):
+            # The height is drawn for every neighbour (meshes too), so that the main stream
+            # does not depend on which neighbours are meshes.
+            h = float(rng.uniform(0.26, 0.31))
+            objs.append(m if m is not None else SceneObject(f"obj_{i}", s, h, k))
         scene = ShelfScene(
             shelf=shelf,
             objects=tuple(objs),
             target="target",
             seed=seed,
             name=name or f"generated-{seed}",
+            meta={} if objects == "sq" else {"objects": objects},
         )
         if not narrow_passages(scene) or not check_exit(scene).feasible:
             continue

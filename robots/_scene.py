@@ -3,9 +3,10 @@
 Frames and units: world frame, metres, radians. The shelf board's top face is the plane
 ``z = z_board``; the interior is the box ``[x_min, x_max] x [y_min, y_max]`` above it, closed by a
 back wall at ``x_min``, side walls at ``y_min`` and ``y_max`` and a ceiling ``ceiling_height``
-above the board; the front ``x = x_max`` is open (``open_side = "+x"``). Every object is a right
+above the board; the front ``x = x_max`` is open (``open_side = "+x"``). An object is a right
 prism over its footprint (a :class:`retrieval.geometry.Superellipse`, ground truth) standing on the
-board.
+board, or a mesh from ``pybullet_data`` at a settled 3D pose (``kind="mesh"``), whose ground
+truth is the vertical projection of its parts (:meth:`SceneObject.footprint_polygons`).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ __all__ = [
     "save_scene",
 ]
 
-OBJECT_KINDS = ("superellipse", "box", "cylinder")
+OBJECT_KINDS = ("superellipse", "box", "cylinder", "mesh")
 SCENE_FORMAT = "robots.shelf_scene"
 SCENE_VERSION = 1
 
@@ -61,16 +62,29 @@ class SceneObject:
         World-frame xy footprint (ground truth). For ``kind="box"`` it is the superellipse with
         ``eps = BOX_EPS`` inscribed in the box (corners rounded by at most 1.7 % of the half
         diagonal); for ``kind="cylinder"`` it is the exact circle (``a == b``, ``eps == 1``).
+        For ``kind="mesh"`` it is the smallest candidate superellipse containing the mesh's
+        footprint (:func:`robots._mesh.bounding_superellipse`): what placement, the exit check
+        and the reference plan use; the footprint itself is :meth:`footprint_polygons`.
     height : float
-        Prism height above the board (m).
+        Prism height above the board (m); for a mesh, its vertical extent.
     kind : str
-        ``"superellipse"`` (convex mesh prism), ``"box"`` or ``"cylinder"`` (primitive shapes).
+        ``"superellipse"`` (convex mesh prism), ``"box"`` or ``"cylinder"`` (primitive shapes),
+        ``"mesh"`` (a ``pybullet_data`` object, see :mod:`robots._mesh`).
+    mesh : str or None
+        ``kind="mesh"`` only: the mesh (``"mug"``, ``"duck"``, ..., ``"blob/NNN"``).
+    scale : float
+        ``kind="mesh"`` only: uniform scale of the mesh's body frame.
+    pose3d : tuple of 7 floats or None
+        ``kind="mesh"`` only: body pose ``(x, y, z, qx, qy, qz, qw)`` (its volume centroid).
     """
 
     name: str
     footprint: Superellipse
     height: float
     kind: str = "superellipse"
+    mesh: str | None = None
+    scale: float = 1.0
+    pose3d: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -82,6 +96,20 @@ class SceneObject:
         object.__setattr__(self, "height", _positive(f"{self.name}.height", self.height))
         if self.kind not in OBJECT_KINDS:
             raise ValidationError(f"{self.name}.kind", self.kind, f"expected one of {OBJECT_KINDS}")
+        if self.kind == "mesh":
+            from robots._mesh import mesh_kind
+
+            mesh_kind(self.mesh)
+            object.__setattr__(self, "scale", _positive(f"{self.name}.scale", self.scale))
+            pose = np.asarray(self.pose3d if self.pose3d is not None else [], float).ravel()
+            if pose.size != 7 or not np.all(np.isfinite(pose)) or np.linalg.norm(pose[3:]) == 0:
+                raise ValidationError(
+                    f"{self.name}.pose3d", self.pose3d, "expected (x, y, z, qx, qy, qz, qw)"
+                )
+            pose[3:] /= np.linalg.norm(pose[3:])
+            object.__setattr__(self, "pose3d", tuple(float(v) for v in pose))
+        elif self.mesh is not None or self.pose3d is not None:
+            raise ValidationError(f"{self.name}.mesh", self.mesh, "only for kind 'mesh'")
         if self.kind == "cylinder" and (
             abs(self.footprint.a - self.footprint.b) > 1e-12 or abs(self.footprint.eps - 1) > 1e-12
         ):
@@ -89,22 +117,75 @@ class SceneObject:
                 f"{self.name}.footprint", self.footprint, "a cylinder needs a == b and eps == 1"
             )
 
+    @classmethod
+    def from_mesh(cls, name, mesh, scale, position, quat):
+        """A mesh object at a body pose: its bounding superellipse and height computed."""
+        from robots._mesh import bounding_superellipse, mesh_footprint
+
+        polys, (z0, z1) = mesh_footprint(mesh, scale, position, quat)
+        pose = (*(float(v) for v in position), *(float(v) for v in quat))
+        return cls(str(name), bounding_superellipse(polys), z1 - z0, "mesh", str(mesh), scale, pose)
+
     @property
     def pose(self):
-        """``[x, y, theta]`` of the footprint, shape (3,)."""
+        """``[x, y, theta]`` of the footprint, shape (3,); of the body for a mesh (its
+        centroid and the yaw of its orientation, ZYX), as the simulator reports it."""
+        if self.kind == "mesh":
+            from scipy.spatial.transform import Rotation
+
+            yaw = Rotation.from_quat(self.pose3d[3:]).as_euler("ZYX")[0]
+            return np.array([self.pose3d[0], self.pose3d[1], yaw])
         f = self.footprint
         return np.array([f.center[0], f.center[1], f.theta])
 
     def with_pose(self, x, y, theta):
+        """The object moved in the plane to the pose ``[x, y, theta]`` (see :attr:`pose`); a
+        mesh keeps its height and tilt and turns about the vertical by the yaw difference."""
+        if self.kind == "mesh":
+            from scipy.spatial.transform import Rotation
+
+            yaw0 = self.pose[2]
+            r = Rotation.from_euler("z", float(theta) - yaw0) * Rotation.from_quat(self.pose3d[3:])
+            return self.with_pose3d((x, y, self.pose3d[2]), r.as_quat())
         return replace(self, footprint=self.footprint.with_pose((x, y), theta))
 
+    def with_pose3d(self, position, quat):
+        """A mesh object at another body pose (footprint and height recomputed)."""
+        if self.kind != "mesh":
+            raise ValidationError(f"{self.name}.kind", self.kind, "with_pose3d needs a mesh")
+        return SceneObject.from_mesh(self.name, self.mesh, self.scale, position, quat)
+
+    def footprint_polygons(self, n=256):
+        """The true footprint as convex polygons (world ``xy``) whose union it is.
+
+        A mesh: its parts' projections (:func:`robots._mesh.mesh_footprint`); a box: its
+        rectangle (the collision primitive); a cylinder or superellipse prism: ``n``
+        boundary points (the prism's hull is within 0.5 mm, see :mod:`robots._mesh`).
+
+        Returns
+        -------
+        list of ndarray, each shape (k_i, 2)
+        """
+        if self.kind == "mesh":
+            from robots._mesh import mesh_footprint
+
+            return mesh_footprint(self.mesh, self.scale, self.pose3d[:3], self.pose3d[3:])[0]
+        f = self.footprint
+        if self.kind == "box":
+            corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], float) * [f.a, f.b]
+            return [f.to_world(corners)]
+        return [f.sample_boundary(int(n))]
+
     def to_dict(self):
-        return {
+        d = {
             "name": self.name,
             "kind": self.kind,
             "height": self.height,
             "footprint": self.footprint.to_dict(),
         }
+        if self.kind == "mesh":
+            d.update(mesh=self.mesh, scale=self.scale, pose3d=list(self.pose3d))
+        return d
 
     @classmethod
     def from_dict(cls, d, where="object"):
@@ -116,7 +197,18 @@ class SceneObject:
         fp = sq_from_dict(d["footprint"], where=f"{where}.footprint")
         if not isinstance(fp, Superellipse):
             raise ValidationError(f"{where}.footprint", d["footprint"], "expected a superellipse")
-        return cls(str(d["name"]), fp, d["height"], d.get("kind", "superellipse"))
+        kind = d.get("kind", "superellipse")
+        if kind == "mesh":
+            return cls(
+                str(d["name"]),
+                fp,
+                d["height"],
+                kind,
+                d.get("mesh"),
+                d.get("scale", 1.0),
+                d.get("pose3d"),
+            )
+        return cls(str(d["name"]), fp, d["height"], kind)
 
 
 @dataclass(frozen=True)
@@ -397,6 +489,8 @@ class ShelfScene:
             if len(hs) != n:
                 raise ValidationError("heights", heights, f"expected {n} heights")
         ks = list(kinds) if kinds is not None else [m.get("kind", "superellipse") for m in mobj]
+        # A 2D scenario carries footprints only: a mesh comes back as its bounding prism.
+        ks = ["superellipse" if k == "mesh" else k for k in ks]
         if len(ks) != n:
             raise ValidationError("kinds", kinds, f"expected {n} kinds")
         tmeta = meta.get("target") or {}

@@ -8,12 +8,47 @@ through its position-controlled motors, stepped by the physics.
 
 The ceiling is transparent to cameras (it is moved out of the scene for the duration of a render
 and put back): the paper's top-down view works while the ceiling still blocks the arm.
+
+Execution speed (issue 19; what is checked per step is unchanged):
+
+* the physics steps at ``time_step`` (1/240 s) wherever anything can touch or move, and merges
+  two steps into one only where nothing can: no mover within ``COARSE_CLEARANCE`` of anything,
+  no contact, every other object at rest (see ``COARSE_FACTOR``). The arm's motor gain is scaled
+  to the step (:func:`motor_gain`); simulated time, waypoint timing and video frames stay on the
+  1/240 s grid. ``Simulation(coarse=False)`` steps at 1/240 s throughout, as before;
+* the closest-point queries of every step run only for the pairs whose axis-aligned boxes are
+  within the query distance (the box gap bounds the distance from below, so a skipped pair had
+  no point to report), and per arm link rather than for the whole arm; the solver's contacts
+  are read as before (:class:`_ContactMonitor`, tested against the every-pair reference
+  :meth:`Simulation._contacts_now`);
+* the IK of the whole path is solved before the physics runs (:meth:`IKSolver.solve_path`:
+  Newton steps on a numpy copy of the chain), and the tracking errors are computed from the
+  recorded poses at the end;
+* nothing is rendered, projected or converted for a video unless one is recorded;
+* the observation pose of the default shelf is shipped (``OBSERVATION_TABLE``) instead of
+  searched in every process.
+
+Not done, and why: letting resting objects *sleep* does not pay in a cluttered shelf (Bullet
+simulates a sleeping body as soon as it shares an island with an awake one, and boxes within
+twice the 2 cm contact-breaking threshold join islands, so the neighbourhood of the arm stays
+awake); making them static instead rebuilds their contact with the board when they are woken,
+which moved resting objects by up to 0.2 mm. Fewer solver iterations, a larger residual
+threshold or a uniform 1/120 s step each let a mesh ball of batch seed 1 (still rocking after
+the set-up settle) tip over and roll 10-14 mm without any contact.
+
+A :class:`Simulation` can be reused for another scene (:meth:`Simulation.reset`: the world is
+rebuilt in the open client, which gives the same bodies in the same order as a fresh one);
+:func:`shared_simulation` keeps one per process for batch workers (:func:`set_reuse`).
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import hashlib
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -21,22 +56,83 @@ from scipy.spatial.transform import Rotation
 from retrieval.errors import ValidationError
 from retrieval.geometry import wrap_angle
 from robots._camera import PinholeCamera, ViewCamera, render
-from robots._ik import CAMERA_LINK, REST_POSE, TCP_LINK, IKSolver, tool_down_quat
+from robots._ik import (
+    CAMERA_LINK,
+    REST_POSE,
+    TCP_LINK,
+    IKSolver,
+    tool_down_matrices,
+    tool_down_quat,
+)
 from robots._report import ExecutionReport, Observation
 from robots._scene import CARRY_LIFT
 from robots._urdf import JOINT_LOWER, JOINT_UPPER
 from robots._video import VideoSpec, VideoWriter, draw_polyline, write_png
 from robots._world import arm_base_pose, build_object, build_shelf, load_arm, object_color
 
-__all__ = ["Observation", "ExecutionReport", "Simulation", "CONTACT_QUERY_DISTANCE"]
+__all__ = [
+    "Observation",
+    "ExecutionReport",
+    "Simulation",
+    "CONTACT_QUERY_DISTANCE",
+    "shared_simulation",
+    "set_reuse",
+    "motor_gain",
+]
 
 N_ARM = 7
 CONTACT_QUERY_DISTANCE = 0.05  # closest-point queries look this far (m); clearances cap here
 MOTOR_FORCE = 300.0
 DISPLACEMENT_TOL = 1e-3
+# Adaptive execution step ("a coarser step only where the physics allows"). The physics
+# steps at ``time_step`` (1/240 s) whenever anything could touch or move: a mover (arm or held
+# object) within COARSE_CLEARANCE of an object or shelf part, any contact (sampled or made by
+# the solver) at the last step or still open, or another object not at rest (REST_*). Only when
+# all of that is clear do COARSE_FACTOR steps merge into one: free carrying motion among resting
+# objects, where the position-controlled arm and the held object track the path as closely at
+# either step (tests/test_sim_throughput.py). At 0.05 m/s a coarse step moves the object
+# 0.42 mm, so a mover reaches COARSE_CLEARANCE only after fine-checked steps. The rest test
+# keeps a rocking object (batch seed 1's mesh ball, 2e-3 m/s after the set-up) at the fine step
+# until it has stopped; stepped at 1/120 s while rocking, it tipped onto another face and rolled
+# 14 mm.
+COARSE_FACTOR = 2
+COARSE_CLEARANCE = 0.002
+# "Moving": an object's box centre more than REST_DISPLACEMENT (m) from where it was REST_WINDOW
+# seconds before. Resting bodies in PyBullet jitter (instantaneous speeds up to 1e-3 m/s are
+# common, a standing domino buzzes at 6e-4 m/s throughout) but go nowhere: their net motion is
+# below a few micrometres per window; the rocking ball drifted 40 um per window.
+REST_WINDOW = 0.25
+REST_DISPLACEMENT = 2e-5
+REST_CHECK = 6
+# The set-up settle (0.25 s) always runs at the fine step: its poses are what the camera sees.
+SETTLE_TIME = 0.25
+# Position gain of the arm's motors at the 1/240 s step. PyBullet's position control removes
+# this fraction of the joint error per step, so a longer step gets the gain with the same decay
+# per second of simulated time (see motor_gain).
+MOTOR_GAIN_240 = 0.2
+SOLVER_ITERATIONS = 80  # as before issue 19 (fewer let seed 1's ball roll away)
+# The box prefilter keeps a pair when its box gap is below the query distance plus this slack
+# (m): boxes bound the shapes, the slack covers rounding in their computation.
+BOX_SLACK = 1e-4
 # Observation joint angles per shelf: the search costs seconds and depends only on the shelf
-# (the arm base is placed relative to it).
+# (the arm base is placed relative to it). Kept per process, and shipped for the default shelf
+# (robots/data/observation_poses.json, keyed by everything the search depends on; see
+# observation_table_key): a single `retrieval episode` spent 3.2 of its 3.9 s of simulator
+# set-up searching.
 _OBS_CACHE = {}
+OBSERVATION_TABLE = Path(__file__).parent / "data" / "observation_poses.json"
+_OBS_SEARCH_VERSION = 1  # bump when observation_q's search changes
+
+
+def motor_gain(time_step):
+    """Position gain at ``time_step`` with the per-second error decay of 0.2 at 1/240 s.
+
+    ``1 - (1 - 0.2) ** (240 dt)``: 0.2 at 1/240 s (exactly), 0.36 at 1/120 s.
+    """
+    k = float(time_step) * 240.0
+    if abs(k - 1.0) < 1e-12:
+        return MOTOR_GAIN_240
+    return 1.0 - (1.0 - MOTOR_GAIN_240) ** k
 
 
 class Simulation:
@@ -52,9 +148,12 @@ class Simulation:
         when the plugin cannot load (``sim.renderer_used`` says which).
     time_step : float
         Physics step (s).
+    coarse : bool
+        Merge steps in pairs during an execution where nothing can touch or move (see
+        ``COARSE_FACTOR``); False steps at ``time_step`` throughout, as before issue 19.
     """
 
-    def __init__(self, scene, *, gui=False, renderer="tiny", time_step=1 / 240):
+    def __init__(self, scene, *, gui=False, renderer="tiny", time_step=1 / 240, coarse=True):
         if renderer not in ("tiny", "egl"):
             raise ValidationError("renderer", renderer, "expected 'tiny' or 'egl'")
         if not 1e-4 <= float(time_step) <= 0.05:
@@ -63,9 +162,13 @@ class Simulation:
         self.gui = bool(gui)
         self.renderer = renderer
         self.time_step = float(time_step)
+        self.coarse = bool(coarse)
         self.cid = None
         self.renderer_used = None
+        self.ik = None
         self._p = None
+        self._egl = None
+        self._mesh_dir = None
 
     # -- lifecycle --------------------------------------------------------------------------
     def __enter__(self):
@@ -73,7 +176,10 @@ class Simulation:
 
         self._p = p
         self.cid = p.connect(p.GUI if self.gui else p.DIRECT)
+        self._egl = None
+        self._mesh_dir = None
         try:
+            self._load_renderer()
             self._setup()
         except BaseException:
             self.close()
@@ -93,17 +199,30 @@ class Simulation:
                     self._p.unloadPlugin(self._egl, physicsClientId=self.cid)
             self._p.disconnect(physicsClientId=self.cid)
             self.cid = None
+        self._drop_mesh_dir()
+
+    def _drop_mesh_dir(self):
         if getattr(self, "_mesh_dir", None) is not None:
             self._mesh_dir.cleanup()
             self._mesh_dir = None
 
-    def _setup(self):
-        p, cid, sc = self._p, self.cid, self.scene
-        p.resetSimulation(physicsClientId=cid)
-        p.setGravity(0, 0, -9.81, physicsClientId=cid)
-        p.setTimeStep(self.time_step, physicsClientId=cid)
-        p.setPhysicsEngineParameter(numSolverIterations=80, physicsClientId=cid)
-        self._egl = None
+    def reset(self, scene):
+        """Load another scene into the open client (a batch worker's next episode).
+
+        ``resetSimulation`` empties the world, which is then rebuilt exactly as
+        :meth:`__enter__` builds it (same bodies, same ids, same order: the physics cannot tell
+        a reused client from a fresh one); the connection, the renderer plugin and the IK copy
+        of the arm (moved to the new shelf's arm base) are kept.
+        """
+        if self.cid is None:
+            raise RuntimeError("reset() needs an open Simulation (use it as a context manager)")
+        self.scene = scene
+        self._drop_mesh_dir()
+        self._setup()
+        return self
+
+    def _load_renderer(self):
+        p, cid = self._p, self.cid
         self._render_flag = p.ER_TINY_RENDERER
         self.renderer_used = "tiny"
         if self.renderer == "egl":
@@ -116,6 +235,13 @@ class Simulation:
                     self._egl = pid
                     self._render_flag = p.ER_BULLET_HARDWARE_OPENGL
                     self.renderer_used = "egl"
+
+    def _setup(self):
+        p, cid, sc = self._p, self.cid, self.scene
+        p.resetSimulation(physicsClientId=cid)
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setTimeStep(self.time_step, physicsClientId=cid)
+        p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=cid)
         self.shelf_ids = build_shelf(p, cid, sc.shelf)
         import tempfile
 
@@ -133,19 +259,32 @@ class Simulation:
         self.touching_pairs = self._separate_touching()
         self.arm = load_arm(p, cid, sc.shelf)
         base_pos, base_quat = arm_base_pose(sc.shelf)
-        self.ik = IKSolver(base_pos, base_quat)
+        if getattr(self, "ik", None) is None:
+            self.ik = IKSolver(base_pos, base_quat)
+        elif (self.ik.base_position, self.ik.base_orientation) != (
+            tuple(map(float, base_pos)),
+            tuple(map(float, base_quat)),
+        ):
+            self.ik.move_base(base_pos, base_quat)
         self.names = {b: n for n, b in self.bodies.items()}
         self.names.update({b: f"shelf/{k}" for k, b in self.shelf_ids.items()})
         self.names[self.arm] = "arm"
+        self.arm_links = [
+            j
+            for j in range(-1, p.getNumJoints(self.arm, physicsClientId=cid))
+            if p.getCollisionShapeData(self.arm, j, physicsClientId=cid)
+        ]
         self.time = 0.0
         self.n_steps = 0
         self._q = np.array(REST_POSE)
         self._obs_q = None
-        self._ceiling_home = p.getBasePositionAndOrientation(self.shelf_ids["ceiling"], cid)
+        self._ceiling_home = p.getBasePositionAndOrientation(
+            self.shelf_ids["ceiling"], physicsClientId=cid
+        )
         self._park_arm()
         # Objects rest on the board within the contact margin; let that settle before anything
-        # is measured.
-        self.step(int(round(0.25 / self.time_step)))
+        # is measured (at the fine step: the settled poses are what the camera sees).
+        self.step(int(round(SETTLE_TIME / self.time_step)))
 
     def _separate_touching(self):
         """Disable collisions between objects whose true footprints touch or overlap.
@@ -218,8 +357,10 @@ class Simulation:
             p.resetBasePositionAndOrientation(c, pos, quat, physicsClientId=cid)
 
     def step(self, n=1):
+        """Advance the physics by ``n`` steps of ``time_step``."""
+        p, cid = self._p, self.cid
         for _ in range(int(n)):
-            self._p.stepSimulation(physicsClientId=self.cid)
+            p.stepSimulation(physicsClientId=cid)
             self.time += self.time_step
             self.n_steps += 1
 
@@ -256,9 +397,17 @@ class Simulation:
         if self._obs_q is not None and max_height is None:
             return self._obs_q
         key = (self.scene.shelf, max_height, tol)
+        if key not in _OBS_CACHE:
+            shipped = _observation_table().get(observation_table_key(*key))
+            if shipped is not None:
+                _OBS_CACHE[key] = np.array(shipped, float)
         if key in _OBS_CACHE:
             self._obs_q = _OBS_CACHE[key]
             return self._obs_q
+        return self._search_observation_q(max_height, tol)
+
+    def _search_observation_q(self, max_height=None, tol=0.01):
+        key = (self.scene.shelf, max_height, tol)
         from robots._camera import look_at_pose
 
         sh = self.scene.shelf
@@ -310,21 +459,28 @@ class Simulation:
             self._obs_q = best
         return best
 
-    def _arm_free(self, q):
+    @contextlib.contextmanager
+    def _arm_at(self, q):
+        """The arm's joints at ``q`` inside the block, put back afterwards (no physics step)."""
         p, cid = self._p, self.cid
         saved = self.arm_q()
         for j in range(N_ARM):
             p.resetJointState(self.arm, j, float(q[j]), physicsClientId=cid)
-        free = True
-        for k, b in self.shelf_ids.items():
-            if k == "pedestal":
-                continue
-            if p.getClosestPoints(self.arm, b, 0.005, physicsClientId=cid):
-                free = False
-                break
-        for j in range(N_ARM):
-            p.resetJointState(self.arm, j, float(saved[j]), physicsClientId=cid)
-        return free
+        try:
+            yield
+        finally:
+            for j in range(N_ARM):
+                p.resetJointState(self.arm, j, float(saved[j]), physicsClientId=cid)
+
+    def _arm_free(self, q):
+        """No shelf part (the pedestal aside) within 5 mm of the arm at joint angles ``q``."""
+        p, cid = self._p, self.cid
+        with self._arm_at(q):
+            return not any(
+                p.getClosestPoints(self.arm, b, 0.005, physicsClientId=cid)
+                for k, b in self.shelf_ids.items()
+                if k != "pedestal"
+            )
 
     def camera_pose(self):
         pos, quat = self.link_pose(CAMERA_LINK)
@@ -393,7 +549,10 @@ class Simulation:
         return target, others
 
     def _contacts_now(self, target, others, query=CONTACT_QUERY_DISTANCE):
-        """(min distance, its pair, list of penetrations) for {arm, target} x others now."""
+        """(min distance, its pair, list of penetrations) for {arm, target} x others now.
+
+        Every pair queried: the reference :class:`_ContactMonitor` is tested against.
+        """
         p, cid = self._p, self.cid
         dmin, pair, dshelf, hits = np.inf, ("", ""), np.inf, []
         shelf = set(self.shelf_ids.values())
@@ -529,37 +688,52 @@ class Simulation:
         )
         p.changeConstraint(cons, maxForce=500.0, physicsClientId=cid)
 
+        # The IK of every waypoint, before the physics runs: the seeds are the previous
+        # solutions, never the simulated arm, so nothing here depends on the stepping.
+        pos_k = np.c_[D[1:, :2], np.full(len(D) - 1, z_carry)]
+        ik_fallbacks0 = self.ik.n_fallbacks
+        ik_res, ik_jumps = self.ik.solve_path(
+            pos_k,
+            tool_down_matrices(D[1:, 2]),
+            r0.q,
+            jump_bound=joint_jump_bound,
+            stop_on_failure=stop_on_ik_failure,
+        )
+
         writer = VideoWriter(vspec) if vspec is not None else None
         frame_every = (
             max(1, int(round(1.0 / (vspec.fps * self.time_step)))) if vspec is not None else 0
         )
-        path_xyz = np.c_[D[:, :2], np.full(len(D), z_carry - tobj.height / 2)]
-        vcam = vspec.camera if vspec is not None else None
+        frame = None
+        if writer is not None:
+            # Only a recorded video pays for the overlay and the renders.
+            path_xyz = np.c_[D[:, :2], np.full(len(D), z_carry - tobj.height / 2)]
+            overlay = path_xyz if vspec.draw_path else None
 
-        def frame():
-            if writer is not None:
-                writer.add(
-                    self.render_view(
-                        vspec.width, vspec.height, vcam, path_xyz if vspec.draw_path else None
-                    )
-                )
+            def frame():
+                writer.add(self.render_view(vspec.width, vspec.height, vspec.camera, overlay))
 
         contacts, open_ep = [], {}
         dmin, dpair, dshelf_min = np.inf, ("", ""), np.inf
-        err_p, err_a, err_t, err_ty = [], [], [], []
+        done_k, tcp_pose, obj_pose = [], [], []
         lower, upper = np.array(JOINT_LOWER), np.array(JOINT_UPPER)
         limit_margin = np.inf
-        q_prev = r0.q
         local_step = 0
         t0_sim = self.time
         n0 = self.n_steps
+        monitor = _ContactMonitor(self, target, others)
 
-        def record(k):
+        def record(k, h):
+            # Sample the step just taken (length h); True when the next may be coarse.
             nonlocal dmin, dpair, dshelf_min
-            d, pair, dshelf, hits = self._contacts_now(target, others)
+            d, pair, dshelf, hits = monitor.sample(h)
             dshelf_min = min(dshelf_min, dshelf)
             if d < dmin:
                 dmin, dpair = d, pair
+            if not hits and not open_ep:
+                # The common case: nothing touches. Coarse only when nothing is close either,
+                # and no other object moves.
+                return d > COARSE_CLEARANCE and dshelf > COARSE_CLEARANCE and monitor.resting
             seen = set()
             for mname, link, bname, depth, pos in hits:
                 key = (mname, link, bname)
@@ -584,14 +758,57 @@ class Simulation:
             for key in list(open_ep):
                 if key not in seen:
                     del open_ep[key]
+            return False
+
+        joints = list(range(N_ARM))
+        forces = [MOTOR_FORCE] * N_ARM
+        dt = self.time_step
+        step_state = {"m": 1, "q": None, "coarse_ok": False, "physics_steps": 0, "coarse": 0}
+
+        def command(q, m):
+            # Motor targets, with the gain for a step of m * dt (one call for all joints).
+            p.setJointMotorControlArray(
+                self.arm,
+                joints,
+                p.POSITION_CONTROL,
+                targetPositions=q,
+                forces=forces,
+                positionGains=[motor_gain(m * dt)] * N_ARM,
+                physicsClientId=cid,
+            )
+            step_state["q"] = q
+
+        def advance(n, k):
+            # n steps of dt: each physics step covers one or COARSE_FACTOR of them, then its
+            # contact sample, then a video frame for every 1/fps of simulated time passed.
+            nonlocal local_step
+            st = step_state
+            left = int(n)
+            while left > 0:
+                m = COARSE_FACTOR if (st["coarse_ok"] and left >= COARSE_FACTOR) else 1
+                if m != st["m"]:
+                    p.setTimeStep(m * dt, physicsClientId=cid)
+                    command(st["q"], m)
+                    st["m"] = m
+                p.stepSimulation(physicsClientId=cid)
+                for _ in range(m):
+                    self.time += dt  # on the fine grid, summed as fine steps would sum
+                self.n_steps += m
+                st["physics_steps"] += 1
+                st["coarse"] += m > 1
+                left -= m
+                before = local_step
+                local_step += m
+                st["coarse_ok"] = record(k, m * dt) and self.coarse
+                if frame_every:
+                    for _ in range(local_step // frame_every - before // frame_every):
+                        frame()
 
         try:
-            frame()
-            for k in range(1, len(D)):
-                x, y, th = D[k]
-                quat_k = tool_down_quat(th)
-                r = self.ik.solve([x, y, z_carry], quat_k, seed=q_prev)
-                jump = float(np.max(np.abs(r.q - q_prev)))
+            if frame is not None:
+                frame()
+            for k in range(1, len(ik_res) + 1):
+                r, jump = ik_res[k - 1], float(ik_jumps[k - 1])
                 if not r.ok or jump > joint_jump_bound:
                     ik_fail += 1
                     if ik_msg is None:
@@ -605,46 +822,33 @@ class Simulation:
                     continue
                 jump_max = max(jump_max, jump)
                 limit_margin = min(limit_margin, float(np.min(np.r_[r.q - lower, upper - r.q])))
-                p.setJointMotorControlArray(
-                    self.arm,
-                    list(range(N_ARM)),
-                    p.POSITION_CONTROL,
-                    targetPositions=r.q.tolist(),
-                    forces=[MOTOR_FORCE] * N_ARM,
-                    positionGains=[0.2] * N_ARM,
-                    physicsClientId=cid,
+                command(r.q.tolist(), step_state["m"])
+                advance(int(n_sub[k - 1]), k)
+                # Raw poses now, errors at the end (vectorized).
+                ls = p.getLinkState(
+                    self.arm, TCP_LINK, computeForwardKinematics=True, physicsClientId=cid
                 )
-                for _ in range(n_sub[k - 1]):
-                    self.step()
-                    local_step += 1
-                    record(k)
-                    if frame_every and local_step % frame_every == 0:
-                        frame()
-                q_prev = r.q
-                tp, tq = self.link_pose(TCP_LINK)
-                err_p.append(np.linalg.norm(tp - [x, y, z_carry]))
-                err_a.append(
-                    (Rotation.from_quat(tq) * Rotation.from_quat(quat_k).inv()).magnitude()
-                )
-                op = self.object_pose(sc.target)
-                err_t.append(np.linalg.norm(op[:2] - [x, y]))
-                # Heading of the held object against the path, modulo its half-turn symmetry.
-                yaw_k = Rotation.from_quat(op[3:]).as_euler("ZYX")[0]
-                err_ty.append(abs(0.5 * wrap_angle(2.0 * (yaw_k - th))))
+                done_k.append(k)
+                tcp_pose.append((*ls[4], *ls[5]))
+                pos_t, quat_t = p.getBasePositionAndOrientation(target, physicsClientId=cid)
+                obj_pose.append((*pos_t, *quat_t))
             # Hold still, then measure what moved.
-            for _ in range(int(round(settle_time / self.time_step))):
-                self.step()
-                local_step += 1
-                record(len(D) - 1)
-                if frame_every and local_step % frame_every == 0:
-                    frame()
-            frame()
+            advance(int(round(settle_time / self.time_step)), len(D) - 1)
+            if frame is not None:
+                frame()
         except BaseException:
             if writer is not None:
                 writer.close(keep=False)
             raise
+        finally:
+            # The world keeps its fine step (and the arm the gain for it) after an execution.
+            if step_state["m"] != 1:
+                p.setTimeStep(dt, physicsClientId=cid)
+                if step_state["q"] is not None:
+                    command(step_state["q"], 1)
         if writer is not None:
             writer.close()
+        err_p, err_a, err_t, err_ty = _tracking_errors(D, done_k, z_carry, tcp_pose, obj_pose)
 
         disp = {
             n: float(np.linalg.norm(self.object_pose(n)[:3] - start_objects[n]))
@@ -696,6 +900,11 @@ class Simulation:
                 "start_offset_mm": 1e3 * start_offset[0],
                 "start_offset_deg": float(np.rad2deg(start_offset[1])),
                 "touching_pairs_without_collision": [list(t) for t in self.touching_pairs],
+                # n_steps counts steps of time_step (simulated time); these the solver's calls.
+                "physics_steps": int(step_state["physics_steps"]),
+                "coarse_steps": int(step_state["coarse"]),
+                "closest_point_queries": int(monitor.n_queries),
+                "ik_fallbacks": int(self.ik.n_fallbacks - ik_fallbacks0),
             },
         )
 
@@ -726,3 +935,264 @@ class Simulation:
             n_steps=0,
             n_waypoints=0,
         )
+
+
+def _tracking_errors(D, done_k, z_carry, tcp_pose, obj_pose):
+    """Per executed waypoint: TCP position (m) and orientation (rad) error against the command,
+    held object position (m) and heading (rad, modulo its half-turn symmetry) against the path.
+    """
+    if not done_k:
+        return [], [], [], []
+    k = np.asarray(done_k)
+    W = D[k]
+    T = np.asarray(tcp_pose, float)
+    O = np.asarray(obj_pose, float)
+    err_p = np.linalg.norm(T[:, :3] - np.c_[W[:, :2], np.full(len(W), z_carry)], axis=1)
+    cmd = Rotation.from_euler("z", W[:, 2, None]) * Rotation.from_euler("x", np.pi)  # tool down
+    err_a = (Rotation.from_quat(T[:, 3:]) * cmd.inv()).magnitude()
+    err_t = np.linalg.norm(O[:, :2] - W[:, :2], axis=1)
+    yaw = Rotation.from_quat(O[:, 3:]).as_euler("ZYX")[:, 0]
+    err_ty = np.abs(0.5 * wrap_angle(2.0 * (yaw - W[:, 2])))
+    return err_p, err_a, err_t, err_ty
+
+
+class _ContactMonitor:
+    """What one physics step made of {arm, held object} x the other bodies; wakes objects.
+
+    :meth:`sample` returns exactly what :meth:`Simulation._contacts_now` returns, in the same
+    order, with fewer queries: the arm links' and the held object's axis-aligned boxes are
+    compared with the other bodies' boxes (the shelf's once, the objects' every step) in one
+    numpy expression, and ``getClosestPoints`` runs only for a mover and a body whose boxes are
+    within the query distance (the gap between boxes is a lower bound of the distance between
+    the shapes inside them, so a skipped pair has no point within the query distance). The
+    solver's contacts are read for each mover as before (one call, filtered by body).
+    """
+
+    def __init__(self, sim, target, others, query=CONTACT_QUERY_DISTANCE):
+        p, cid = sim._p, sim.cid
+        self.sim, self.p, self.cid = sim, p, cid
+        self.arm, self.target = sim.arm, target
+        self.others = list(others)
+        self.query = float(query)
+        shelf = set(sim.shelf_ids.values())
+        self.is_shelf = [b in shelf for b in self.others]
+        self.other_set = set(self.others)
+        self.names = [sim.names[b] for b in self.others]
+        n = len(self.others)
+        self.lo = np.empty((n, 3))
+        self.hi = np.empty((n, 3))
+        # Shelf parts are static: their boxes once (the ceiling is away only inside a render).
+        for i, b in enumerate(self.others):
+            if self.is_shelf[i]:
+                lo, hi = p.getAABB(b, physicsClientId=cid)
+                self.lo[i], self.hi[i] = lo, hi
+        self.obj_idx = [i for i in range(n) if not self.is_shelf[i]]
+        self.arm_links = list(sim.arm_links)
+        self.n_samples = 0
+        self.n_queries = 0
+        self.t = 0.0
+        self.resting = not self.obj_idx
+        self._history = collections.deque()
+        self._since_check = REST_CHECK
+        self._object_boxes()
+        if self.obj_idx:
+            self._track_rest()
+
+    def _object_boxes(self):
+        p, cid = self.p, self.cid
+        for i in self.obj_idx:
+            self.lo[i], self.hi[i] = p.getAABB(self.others[i], physicsClientId=cid)
+
+    def _boxes(self, h):
+        """Gaps (m, n) between the mover boxes (arm links, then the held object) and the
+        other bodies' boxes, negative where they overlap; and ``object_speed``, the fastest
+        corner of an object's box over the last ``h`` seconds (m/s)."""
+        p, cid = self.p, self.cid
+        arm = self.arm
+        boxes = [p.getAABB(arm, j, physicsClientId=cid) for j in self.arm_links]
+        boxes.append(p.getAABB(self.target, physicsClientId=cid))
+        M = np.array(boxes)  # (m, 2, 3): lower and upper corners
+        self.t += h
+        if self.obj_idx:
+            self._object_boxes()
+            self._track_rest()
+        return np.maximum(self.lo[None] - M[:, 1, None], M[:, 0, None] - self.hi[None]).max(-1)
+
+    def _track_rest(self):
+        """``resting``: no object's box centre moved more than REST_DISPLACEMENT within the
+        last REST_WINDOW seconds (False until a full window has been seen). The centres are
+        recorded every sample, the test made every REST_CHECK samples: it only gates the
+        coarse step, and anything pushed shows as a contact at once."""
+        idx = self.obj_idx
+        c = 0.5 * (self.lo[idx] + self.hi[idx])
+        hist = self._history
+        hist.append((self.t, c))
+        while len(hist) > 1 and hist[1][0] <= self.t - REST_WINDOW + 1e-9:
+            hist.popleft()
+        self._since_check += 1
+        if self._since_check < REST_CHECK:
+            return
+        self._since_check = 0
+        if hist[0][0] > self.t - REST_WINDOW + 1e-9:
+            self.resting = False  # not a full window yet
+            return
+        ref = np.stack([h[1] for h in hist])
+        self.resting = bool(np.abs(ref - c).max() <= REST_DISPLACEMENT)
+
+    def sample(self, h):
+        """(min distance to objects, its pair, min distance to the shelf, penetrations) after a
+        step of ``h`` seconds."""
+        p, cid = self.p, self.cid
+        gap = self._boxes(h)
+        reach = self.query + BOX_SLACK
+        near = gap <= reach
+        # Per arm link: a query for the whole arm runs the narrow phase for every link; one
+        # per near link, in link order, returns the same points in the same order.
+        links = self.arm_links
+        near_arm = near[:-1]
+        near_links = [()] * len(self.others)
+        for i in np.flatnonzero(near_arm.any(axis=0)).tolist():
+            near_links[i] = [links[j] for j in np.flatnonzero(near_arm[:, i]).tolist()]
+        near_target = near[-1].tolist()
+        dmin, pair, dshelf, hits = np.inf, ("", ""), np.inf, []
+        others, names, is_shelf = self.others, self.names, self.is_shelf
+        query = self.query
+        for mover, mname in ((self.arm, "arm"), (self.target, "target")):
+            for i, b in enumerate(others):
+                if mover == self.target:
+                    if not near_target[i]:
+                        continue
+                    points = p.getClosestPoints(mover, b, query, physicsClientId=cid)
+                    self.n_queries += 1
+                else:
+                    if not near_links[i]:
+                        continue
+                    points = []
+                    for j in near_links[i]:
+                        points += p.getClosestPoints(
+                            mover, b, query, linkIndexA=j, physicsClientId=cid
+                        )
+                    self.n_queries += len(near_links[i])
+                for c in points:
+                    d = c[8]
+                    if is_shelf[i]:
+                        dshelf = min(dshelf, d)
+                    elif d < dmin:
+                        dmin, pair = d, (mname, names[i])
+                    if d < 0:
+                        hits.append((mname, c[3], names[i], -d, c[5]))
+            # Contacts the solver made this step (one query per mover, filtered).
+            for c in p.getContactPoints(bodyA=mover, physicsClientId=cid):
+                if c[2] in self.other_set and (c[8] <= 0 or c[9] > 0):
+                    hits.append((mname, c[3], self.sim.names[c[2]], max(-c[8], 0.0), c[5]))
+        self.n_samples += 1
+        return dmin, pair, dshelf, hits
+
+
+# -- one simulator per process, reused across episodes ----------------------------------------
+_REUSE = {"enabled": False, "sims": {}}
+
+
+def set_reuse(enabled=True):
+    """Keep a process's simulators open across :func:`shared_simulation` calls.
+
+    A batch worker calls this once: each episode then resets the world in the open client
+    (:meth:`Simulation.reset`) instead of connecting, loading the IK copy of the arm and
+    disconnecting again. ``False`` closes the kept simulators.
+    """
+    _REUSE["enabled"] = bool(enabled)
+    if not enabled:
+        for sim in _REUSE["sims"].values():
+            sim.close()
+        _REUSE["sims"].clear()
+
+
+@contextlib.contextmanager
+def shared_simulation(scene, **options):
+    """``with shared_simulation(scene) as sim``: a :class:`Simulation` of ``scene``.
+
+    Without :func:`set_reuse` it is ``with Simulation(scene, **options)``. With it, the
+    process's simulator for these options is reset to the scene (a fresh one the first time),
+    and kept open afterwards; an exception inside the block closes it instead, so a failed
+    episode never leaves its state to the next.
+    """
+    if not _REUSE["enabled"]:
+        with Simulation(scene, **options) as sim:
+            yield sim
+        return
+    key = tuple(sorted(options.items()))
+    sim = _REUSE["sims"].pop(key, None)
+    try:
+        sim = Simulation(scene, **options).__enter__() if sim is None else sim.reset(scene)
+    except BaseException:
+        if sim is not None:
+            sim.close()
+        raise
+    ok = False
+    try:
+        yield sim
+        ok = True
+    finally:
+        if ok and sim.cid is not None and _REUSE["enabled"]:
+            _REUSE["sims"][key] = sim
+        else:
+            sim.close()
+
+
+def observation_table_key(shelf, max_height=None, tol=0.01):
+    """Key of a shipped observation pose: a hash of everything the search depends on (the
+    shelf, the arm's URDF and base offset, the search's arguments and version, PyBullet's API
+    version, whose IK and collision queries the search runs)."""
+    import pybullet as p
+
+    from robots._urdf import URDF_PATH
+    from robots._world import ARM_BASE_OFFSET
+
+    d = {
+        "shelf": shelf.to_dict(),
+        "urdf": hashlib.sha256(URDF_PATH.read_bytes()).hexdigest(),
+        "arm_base_offset": list(ARM_BASE_OFFSET),
+        "max_height": max_height,
+        "tol": tol,
+        "search": _OBS_SEARCH_VERSION,
+        "pybullet": p.getAPIVersion(),
+    }
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:32]
+
+
+_OBS_TABLE = {}
+
+
+def _observation_table():
+    if "t" not in _OBS_TABLE:
+        try:
+            _OBS_TABLE["t"] = json.loads(OBSERVATION_TABLE.read_text())["poses"]
+        except (OSError, ValueError, KeyError):
+            _OBS_TABLE["t"] = {}
+    return _OBS_TABLE["t"]
+
+
+def write_observation_table(scenes=None):
+    """Search the observation pose of each scene's shelf and write the shipped table.
+
+    Default: the default scene (its shelf is also every generated scene's). Run
+    ``python -m robots._sim`` after changing the arm, the shelf defaults or the search.
+    """
+    import robots
+
+    scenes = [robots.default_scene()] if scenes is None else list(scenes)
+    poses = {}
+    for sc in scenes:
+        with Simulation(sc) as sim:
+            q = sim._search_observation_q()
+        poses[observation_table_key(sc.shelf)] = [float(v) for v in q]
+    from retrieval.scenario import write_atomic
+
+    text = json.dumps({"about": "robots._sim.write_observation_table", "poses": poses}, indent=1)
+    write_atomic(OBSERVATION_TABLE, text + "\n")
+    _OBS_TABLE.clear()
+    return poses
+
+
+if __name__ == "__main__":  # pragma: no cover - regeneration helper
+    print(write_observation_table())

@@ -38,6 +38,7 @@ __all__ = [
     "build_object",
     "load_arm",
     "object_color",
+    "mesh_rest_quat",
 ]
 
 # Arm base relative to (x_max, y centre, z_board).
@@ -168,6 +169,8 @@ def build_object(p, cid, obj, z_board, rgba, mass=None, z_offset=0.0, mesh_dir=N
     With ``mesh_dir`` the display mesh is written there as OBJ and loaded by file name (the
     EGL renderer draws only file meshes; TinyRenderer draws both).
     """
+    if obj.kind == "mesh":
+        return _build_mesh_object(p, cid, obj, rgba, mass)
     f = obj.footprint
     h = obj.height
     if obj.kind == "box":
@@ -214,6 +217,113 @@ def build_object(p, cid, obj, z_board, rgba, mass=None, z_offset=0.0, mesh_dir=N
         # collision shape would be 1 mm too large. The hull itself is within 0.01 mm.
         p.changeDynamics(body, -1, collisionMargin=0.0, physicsClientId=cid)
     return body
+
+
+def _mesh_shapes(p, cid, mesh, scale, rgba=None):
+    """Collision and visual shape ids of a mesh object in its body frame
+    (:func:`robots._mesh.mesh_frame`; ``rgba=None``: no visual shape)."""
+    from scipy.spatial.transform import Rotation
+
+    from robots._mesh import mesh_file, mesh_frame
+
+    _parts, R_file, offset, axis_scale, _vol = mesh_frame(mesh)
+    fn = mesh_file(mesh)
+    frame = {
+        "meshScale": (float(scale) * axis_scale).tolist(),
+        "physicsClientId": cid,
+    }
+    pos = (float(scale) * offset).tolist()
+    quat = Rotation.from_matrix(R_file).as_quat().tolist()
+    col = p.createCollisionShape(
+        p.GEOM_MESH,
+        fileName=fn,
+        collisionFramePosition=pos,
+        collisionFrameOrientation=quat,
+        **frame,
+    )
+    vis = -1
+    if rgba is not None:
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            fileName=fn,
+            rgbaColor=rgba,
+            visualFramePosition=pos,
+            visualFrameOrientation=quat,
+            **frame,
+        )
+    return col, vis
+
+
+def _build_mesh_object(p, cid, obj, rgba, mass=None, pose=None):
+    """A dynamic mesh object (``kind="mesh"``) at its stored body pose; returns the body id.
+
+    The OBJ file's parts become a compound of convex hulls (Bullet's handling of a
+    multi-object OBJ), drawn from the same file: what the camera sees collides.
+    """
+    from robots._mesh import mesh_frame
+
+    col, vis = _mesh_shapes(p, cid, obj.mesh, obj.scale, rgba)
+    vol = mesh_frame(obj.mesh)[4] * float(obj.scale) ** 3
+    m = DENSITY * vol if mass is None else mass
+    x, y, z, *quat = obj.pose3d if pose is None else pose
+    body = p.createMultiBody(m, col, vis, [x, y, z], quat, physicsClientId=cid)
+    p.changeDynamics(
+        body,
+        -1,
+        lateralFriction=FRICTION,
+        rollingFriction=0.0,
+        spinningFriction=0.001,
+        # Bullet would inflate every hull by its collision margin: the shape is the mesh.
+        collisionMargin=0.0,
+        physicsClientId=cid,
+    )
+    return body
+
+
+_REST_CACHE = {}
+# Extent (m) at which a mesh is dropped to find its resting orientation: the orientation a
+# rigid body comes to rest in does not depend on its size (gravity and friction scale alike).
+_REST_EXTENT = 0.08
+
+
+def mesh_rest_quat(mesh):
+    """Body orientation (quaternion, zero yaw) in which a mesh comes to rest on a board.
+
+    The mesh is dropped alone, upright (:func:`robots._mesh.mesh_frame`), 1 mm above a board
+    and simulated for 2 s; the yaw it turned by is removed. Cached per mesh; deterministic.
+    """
+    if mesh in _REST_CACHE:
+        return _REST_CACHE[mesh]
+    import pybullet as p
+    from scipy.spatial.transform import Rotation
+
+    from robots._mesh import mesh_extent, mesh_world_parts
+
+    scale = _REST_EXTENT / mesh_extent(mesh)
+    low = min(float(w[:, 2].min()) for w in mesh_world_parts(mesh, scale, (0, 0, 0), (0, 0, 0, 1)))
+    cid = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setTimeStep(1 / 240, physicsClientId=cid)
+        board = _box(p, cid, [0.5, 0.5, 0.01], [0, 0, -0.01], [1, 1, 1, 1], visual=False)
+        p.changeDynamics(board, -1, lateralFriction=FRICTION, physicsClientId=cid)
+        col, _ = _mesh_shapes(p, cid, mesh, scale)
+        body = p.createMultiBody(
+            1.0, col, -1, [0, 0, 0.001 - low], [0, 0, 0, 1], physicsClientId=cid
+        )
+        p.changeDynamics(
+            body, -1, lateralFriction=FRICTION, collisionMargin=0.0, physicsClientId=cid
+        )
+        for _ in range(480):
+            p.stepSimulation(physicsClientId=cid)
+        _, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+    finally:
+        p.disconnect(physicsClientId=cid)
+    r = Rotation.from_quat(quat)
+    yaw = r.as_euler("ZYX")[0]
+    q = (Rotation.from_euler("z", -yaw) * r).as_quat()
+    _REST_CACHE[mesh] = tuple(float(v) for v in q)
+    return _REST_CACHE[mesh]
 
 
 def load_arm(p, cid, shelf):

@@ -47,7 +47,10 @@ def test_ray_backend_gives_the_same_per_seed_outcomes_as_local(tmp_path):
         assert _outcome(loc[s]) == _outcome(rr[s])
         # Deterministic pipeline: the same plan on both backends.
         pl, pr = loc[s]["plan"], rr[s]["plan"]
-        assert pl.get("arc_length") == pytest.approx(pr.get("arc_length"), rel=1e-9, abs=1e-12)
+        if pr.get("arc_length") is None:  # no plan on either backend (the outcomes agree)
+            assert pl.get("arc_length") is None
+        else:
+            assert pl.get("arc_length") == pytest.approx(pr["arc_length"], rel=1e-9, abs=1e-12)
 
 
 def test_ray_backend_records_a_crashed_task_as_one_failure(tmp_path):

@@ -130,3 +130,30 @@ def test_report_round_trips_through_json_and_rejects_inconsistent_outcomes():
     with pytest.raises(ValueError):
         EpisodeReport(success=False, reason="exploded")
     assert "contact_during_execution" in FAILURE_REASONS
+
+
+def test_planned_body_takes_the_gripper_in_where_it_is_at_obstacle_height():
+    """A gap that fits the held object but not the gripper: with the gripper in the planned
+    body the robot is too wide for it, without it the object alone passes."""
+    from retrieval.episode._runner import CARRY_LIFT, TOOL_RADIUS, planned_body
+    from retrieval.geometry import Superellipse, distance
+    from robots._scene import CARRY_LIFT as LIFT
+    from robots._scene import TOOL_CLEARANCE
+    from robots._urdf import CUP_RADIUS
+
+    assert TOOL_RADIUS == CUP_RADIUS + TOOL_CLEARANCE and CARRY_LIFT == LIFT
+    held = Superellipse(0.035, 0.010, 0.8, (0.10, -0.05), 0.3)
+    assert planned_body(held) is held  # gripper above every obstacle: the object alone
+    body = planned_body(held, tool_radius=TOOL_RADIUS)
+    phi = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    disk = np.asarray(held.center) + TOOL_RADIUS * np.c_[np.cos(phi), np.sin(phi)]
+    assert np.all(body.gauge(disk) <= 1 + 1e-9)
+    assert np.all(body.gauge(held.sample_boundary(200)) <= 1 + 1e-9)
+    # A 26 mm slot between two obstacles, across the object's minor axis: 20 mm object fits,
+    # the 36 mm gripper does not.
+    left = Superellipse(0.03, 0.03, 0.1, (0.10, -0.05 - 0.013 - 0.03), 0.0)
+    right = Superellipse(0.03, 0.03, 0.1, (0.10, -0.05 + 0.013 + 0.03), 0.0)
+    obj = held.with_pose(held.center, 0.0)
+    moved_body = planned_body(obj, tool_radius=TOOL_RADIUS)
+    assert distance(obj, left)[0] > 0 and distance(obj, right)[0] > 0
+    assert distance(moved_body, left)[0] == 0 or distance(moved_body, right)[0] == 0

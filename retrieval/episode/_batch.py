@@ -6,10 +6,11 @@ Layout of an output folder::
     DIR/episodes.jsonl     one episode report per line, in finishing order
     DIR/summary.json       written at the end of every run over everything in episodes.jsonl
 
-Each worker process owns its own PyBullet client (the simulator is created per episode inside
-the worker). A Python exception inside an episode is returned as a failure record by the worker
-itself; a worker that dies (segfault, ``os._exit``, OOM kill) or exceeds the per-episode timeout
-is replaced and only the episode it was running is recorded, with reason ``error``.
+Each worker process owns its own PyBullet client, kept open across its episodes (each episode
+resets the world in it, see ``robots._sim.set_reuse``). A Python exception inside an episode is
+returned as a failure record by the worker itself; a worker that dies (segfault, ``os._exit``,
+OOM kill) or exceeds the per-episode timeout is replaced and only the episode it was running is
+recorded, with reason ``error``.
 """
 
 from __future__ import annotations
@@ -86,8 +87,19 @@ def _call(fn, seed, kwargs):
         return _error_record(seed, msg, time.perf_counter() - t0)
 
 
+def _reuse_simulator():
+    """Keep this worker's PyBullet simulator open across its episodes: each one resets the
+    world in the open client instead of reconnecting and reloading (robots._sim.set_reuse)."""
+    try:
+        from robots._sim import set_reuse
+    except ImportError:  # pragma: no cover - a custom episode function without robots
+        return
+    set_reuse(True)
+
+
 def _worker_main(conn, fn, kwargs):
     """Loop of a local worker process: receive a seed, send back its record; None ends it."""
+    _reuse_simulator()
     while True:
         try:
             seed = conn.recv()
@@ -258,6 +270,7 @@ def _run_local(seeds, fn, kwargs, workers, timeout, on_result):
 
 
 def _ray_episode(fn, seed, kwargs):
+    _reuse_simulator()  # Ray keeps its worker processes across tasks
     return _call(fn, seed, kwargs)
 
 

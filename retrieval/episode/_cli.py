@@ -45,6 +45,21 @@ def register(subparsers):
     )
     p.add_argument("--image-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
     p.add_argument(
+        "--objects",
+        choices=("sq", "mesh", "mixed"),
+        default="mixed",
+        help="neighbours of generated scenes: superellipse prisms, pybullet_data meshes, or"
+        " about half each (default mixed)",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        metavar="M",
+        help="Gaussian depth noise sigma in metres (default 0.002: a wrist RGB-D sensor at"
+        " shelf range, see perception.WRIST_DEPTH_NOISE)",
+    )
+    p.add_argument(
         "--out",
         default="out/episode",
         metavar="DIR",
@@ -80,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
         safety_margin=args.margin,
         video=video,
         image_size=tuple(args.image_size),
+        objects=args.objects,
+        depth_noise=args.noise,
     )
     d = rep.to_dict()
     write_atomic(json_out, json.dumps(d, indent=2, allow_nan=False))

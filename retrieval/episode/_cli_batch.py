@@ -30,6 +30,21 @@ def register(subparsers):
     )
     p.add_argument("--image-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
     p.add_argument(
+        "--objects",
+        choices=("sq", "mesh", "mixed"),
+        default="mixed",
+        help="neighbours of generated scenes: superellipse prisms, pybullet_data meshes, or"
+        " about half each (default mixed)",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        metavar="M",
+        help="Gaussian depth noise sigma in metres (default 0.002: a wrist RGB-D sensor at"
+        " shelf range, see perception.WRIST_DEPTH_NOISE)",
+    )
+    p.add_argument(
         "--timeout",
         type=float,
         default=600.0,
@@ -45,9 +60,14 @@ def register(subparsers):
 
 
 def run(args: argparse.Namespace) -> int:
+    from perception import WRIST_DEPTH_NOISE
     from retrieval.episode._batch import format_batch_summary, run_batch
 
-    kwargs = {"image_size": [int(v) for v in args.image_size]}
+    kwargs = {
+        "image_size": [int(v) for v in args.image_size],
+        "objects": args.objects,
+        "depth_noise": WRIST_DEPTH_NOISE if args.noise is None else float(args.noise),
+    }
     if args.margin is not None:
         kwargs["safety_margin"] = float(args.margin)
     summary = run_batch(

@@ -8,9 +8,14 @@ Target rule
     where the gripper grasps the target. No match: ``target_not_found``.
 
 Planning input
-    Built only from perception: the target's fitted superellipse is the robot (its fitted pose
-    the start), every other fitted superellipse is an obstacle (flagged poor fits included: a
-    dropped obstacle is never safer). Workspace and goal come from the shelf (known geometry).
+    Built only from perception: the robot is the planned body, the target's fitted superellipse
+    or, when a perceived obstacle reaches the gripper's height, one superellipse enclosing it
+    and the gripper's footprint (:func:`planned_body`; its pose the start); the obstacles are
+    every part perception hands over for the other objects (``FittedObject.parts``: they
+    contain what was seen of each, flagged fits included as their fallback; a dropped obstacle
+    is never safer). Perception runs on the depth image with the wrist sensor's noise
+    (``depth_noise``) and the shelf interior as its region of interest. Workspace and goal
+    come from the shelf (known geometry).
 
 Execution
     The gripper holds the target rigidly where it grasped it, so the object follows the plan's
@@ -38,6 +43,7 @@ __all__ = [
     "match_objects",
     "footprint_errors",
     "build_planning_scenario",
+    "planned_body",
     "follow_grasp",
 ]
 
@@ -58,8 +64,18 @@ REFERENCE_TIME_LIMIT = 60.0  # seconds for the ground-truth feasibility plan
 # Seconds for each of the robot's own plans (one per margin tried): a robot that cannot find a
 # path in a minute on a ten-object shelf reports ``time_limit`` rather than stalling a batch.
 PLAN_TIME_LIMIT = 60.0
+RUNG_TIME_LIMIT = 3.0  # seconds for each margin before the last (then the margin is relaxed)
 
 MATCH_GATE = 0.03  # metres: a fitted centre farther than this from a true one is no match
+
+# Generated scenes: half the neighbours pybullet_data meshes (robots.generate_scene).
+DEFAULT_OBJECTS = "mixed"
+
+# The gripper's footprint at shelf height: the suction cup (robots._urdf.CUP_RADIUS, 15 mm)
+# plus the clearance kept from walls (robots._scene.TOOL_CLEARANCE, 3 mm). Not imported from
+# robots at module level (this module stays light).
+TOOL_RADIUS = 0.015 + 0.003
+CARRY_LIFT = 0.003  # robots._scene.CARRY_LIFT: the held object's base above the board
 
 # Perception knows nothing of the shelf, so walls, posts and the front lip can come back as
 # "objects". The robot knows its shelf: a fitted footprint reaching more than SHELF_TOL beyond
@@ -69,12 +85,13 @@ MIN_SEMI_AXIS = 0.002
 
 
 # -- scene ----------------------------------------------------------------------------------
-def resolve_scene(scene=None, seed=None):
+def resolve_scene(scene=None, seed=None, objects=None):
     """A ``robots.ShelfScene`` and its display name.
 
     ``scene``: a ShelfScene; ``"default"`` (the embedded scene); ``"generated"`` or None with a
-    ``seed`` (``robots.generate_scene(seed)``); None without a seed (default scene); or a path to
-    a scene file (JSON/YAML written by ``robots``).
+    ``seed`` (``robots.generate_scene(seed, objects=objects)``; ``objects`` one of
+    ``"sq"``, ``"mesh"``, ``"mixed"``, default ``"mixed"``); None without a seed (default
+    scene); or a path to a scene file (JSON/YAML written by ``robots``).
     """
     import robots
 
@@ -87,7 +104,9 @@ def resolve_scene(scene=None, seed=None):
     if scene == "generated":
         if seed is None:
             raise ValidationError("seed", None, "a generated scene needs a seed")
-        return robots.generate_scene(int(seed)), f"generated-{int(seed)}"
+        mix = DEFAULT_OBJECTS if objects is None else objects
+        name = f"generated-{int(seed)}" + ("" if mix == DEFAULT_OBJECTS else f"-{mix}")
+        return robots.generate_scene(int(seed), objects=mix), name
     path = Path(scene)
     if not path.exists():
         raise ValidationError("scene", str(scene), "expected 'default', 'generated' or a file")
@@ -216,7 +235,47 @@ def shelf_objects(fitted, shelf):
 
 
 # -- planning scenario ----------------------------------------------------------------------
-def build_planning_scenario(shelf_scenario, fitted, target_index, name="episode"):
+def planned_body(held, grasp_xy=None, tool_radius=0.0):
+    """What moves at shelf height: one superellipse enclosing the held object's footprint and,
+    when ``tool_radius > 0``, the gripper's footprint (a disk about the grasp point).
+
+    Parameters
+    ----------
+    held : Superellipse
+        The held object's footprint (world frame).
+    grasp_xy : array-like, shape (2,), optional
+        Where the gripper holds it (default: the footprint's centre, where the suction cup
+        is put).
+    tool_radius : float
+        Radius (m) of the gripper's footprint at the height of the obstacles; 0 when the
+        gripper is above every obstacle.
+
+    Returns
+    -------
+    Superellipse
+        The body (world frame); it contains the held footprint and the tool disk.
+    """
+    from perception._enclose import enclose
+    from retrieval.geometry import Superellipse
+
+    if tool_radius <= 0:
+        return held
+    g = np.asarray(held.center if grasp_xy is None else grasp_xy, float)
+    phi = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
+    # The circumscribing 64-gon of the tool disk: the body contains the disk itself.
+    disk = g + (tool_radius / np.cos(np.pi / 64)) * np.c_[np.cos(phi), np.sin(phi)]
+    pts = np.concatenate([held.sample_boundary(256), disk])
+    # The held footprint's own shape, scaled to take the tool in, is one candidate.
+    body = enclose(pts, [held], n_angles=12)
+    # Between boundary samples a curve can bulge past the body by micrometres: a denser
+    # check, and 1e-4 of relative slack.
+    s = max(1.0, float(body.gauge(held.sample_boundary(2048)).max())) * (1 + 1e-4)
+    return Superellipse(body.a * s, body.b * s, body.eps, body.center, body.theta)
+
+
+def build_planning_scenario(
+    shelf_scenario, fitted, target_index, name="episode", obstacles=None, body=None
+):
     """The planning problem seen by the robot.
 
     Parameters
@@ -228,13 +287,22 @@ def build_planning_scenario(shelf_scenario, fitted, target_index, name="episode"
         Fitted footprints in the world xy frame.
     target_index : int
         Index in ``fitted`` of the held object.
+    obstacles : list of Superellipse, optional
+        What the robot must avoid (perception's obstacles of the other objects, see
+        ``perception.PerceptionResult.obstacles``); default every fitted footprint but the
+        target's.
+    body : Superellipse, optional
+        The planned body in the world frame (:func:`planned_body`); default the held
+        object's fitted footprint. Its pose is the start.
     """
     from retrieval.geometry import Superellipse
     from retrieval.scenario import Scenario
 
-    robot = fitted[target_index]
+    robot = fitted[target_index] if body is None else body
     shelf_meta = ((shelf_scenario.meta or {}).get("robots") or {}).get("shelf")
-    obstacles = tuple(s for j, s in enumerate(fitted) if j != target_index)
+    if obstacles is None:
+        obstacles = tuple(s for j, s in enumerate(fitted) if j != target_index)
+    obstacles = tuple(obstacles)
     return Scenario(
         name=name,
         dim=2,
@@ -364,6 +432,8 @@ def run_episode(
     image_size=(640, 480),
     obstacle_offsets=None,
     planner_options=None,
+    objects=None,
+    depth_noise=None,
 ):
     """Run one retrieval episode and report it.
 
@@ -386,12 +456,21 @@ def run_episode(
         superellipse before planning (a deliberately wrong obstacle).
     planner_options : dict, optional
         Extra keyword arguments for ``retrieval.planning.plan``.
+    objects : {"sq", "mesh", "mixed"}, optional
+        Neighbours of a generated scene (default :data:`DEFAULT_OBJECTS`).
+    depth_noise : float, optional
+        Gaussian z-noise (m) added to the depth image, seeded by the episode's seed (default
+        ``perception.WRIST_DEPTH_NOISE``, 2 mm: a wrist RGB-D sensor at shelf range).
 
     Returns
     -------
     EpisodeReport
     """
     w, h = _check_args(safety_margin, image_size)
+    if objects is not None and objects not in ("sq", "mesh", "mixed"):
+        raise ValidationError("objects", objects, "expected 'sq', 'mesh' or 'mixed'")
+    if depth_noise is not None and not (np.isfinite(depth_noise) and 0 <= depth_noise <= 0.05):
+        raise ValidationError("depth_noise", depth_noise, "expected metres in [0, 0.05]")
     margin = DEFAULT_SAFETY_MARGIN if safety_margin is None else float(safety_margin)
     times = {}
     t_all = time.perf_counter()
@@ -400,10 +479,11 @@ def run_episode(
         times[stage] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    shelf, scene_name = resolve_scene(scene, seed)
+    shelf, scene_name = resolve_scene(scene, seed, objects)
     import perception
     import robots
 
+    noise = perception.WRIST_DEPTH_NOISE if depth_noise is None else float(depth_noise)
     names = [o.name for o in shelf.objects]
     target_name = shelf.target if target is None else str(target)
     if target_name not in names:
@@ -419,6 +499,9 @@ def run_episode(
         "safety_margin": margin,
         "ground_truth": {"objects": {n: truth[n].to_dict() for n in names}},
     }
+    base["ground_truth"]["depth_noise"] = noise
+    kinds = {o.name: (o.mesh if o.kind == "mesh" else o.kind) for o in shelf.objects}
+    base["ground_truth"]["kinds"] = kinds
 
     def finish(reason=None, detail=None, **fields):
         times["total"] = time.perf_counter() - t_all
@@ -449,7 +532,8 @@ def run_episode(
 
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
-        sim = stack.enter_context(robots.Simulation(shelf))
+        # A batch worker's simulator is reset to this scene, not rebuilt (robots._sim.set_reuse).
+        sim = stack.enter_context(robots._sim.shared_simulation(shelf))
         lap("sim_setup", t0)
         t0 = time.perf_counter()
         obs = sim.observe(w, h)
@@ -457,7 +541,15 @@ def run_episode(
 
         t0 = time.perf_counter()
         try:
-            perc = perception.perceive(obs.depth, obs.intrinsics, obs.camera_pose)
+            depth = obs.depth
+            if noise > 0:
+                rng = np.random.default_rng([0 if seed is None else int(seed), 2])
+                depth = perception.add_depth_noise(depth, noise, 0.0, rng)
+            # The robot knows its shelf: only points above the interior can be objects, which
+            # keeps objects that touch a wall apart from the wall.
+            perc = perception.perceive(
+                depth, obs.intrinsics, obs.camera_pose, params=perception.shelf_params(shelf)
+            )
         except ValidationError:
             raise
         except Exception as e:  # noqa: BLE001 - a robot reports a failed perception, not a crash
@@ -528,7 +620,31 @@ def run_episode(
                     raise ValidationError("obstacle_offsets", name, "not a matched object")
                 s = fitted[j]
                 fitted[j] = s.with_pose((s.center[0] + dx, s.center[1] + dy), s.theta)
-        scn = build_planning_scenario(shelf_scn, fitted, fit_of[target_name], name=scene_name)
+        # The obstacles are every part perception hands over for the objects other than the
+        # target (moved with their object's fault-injection offset).
+        shift = {}
+        for name, (dx, dy) in (obstacle_offsets or {}).items():
+            shift[fit_of[name]] = (dx, dy)
+        obstacles = []
+        for j, o in enumerate(objs):
+            if j == fit_of[target_name]:
+                continue
+            dx, dy = shift.get(j, (0.0, 0.0))
+            for part in getattr(o, "parts", ()) or (o.sq,):
+                obstacles.append(
+                    part.with_pose((part.center[0] + dx, part.center[1] + dy), part.theta)
+                )
+        # The planned body is what moves at shelf height: the held object and, where an
+        # obstacle reaches the gripper's height, the gripper (the suction cup on the held
+        # object's top, kept TOOL_CLEARANCE from everything).
+        ti = fit_of[target_name]
+        top = objs[ti].height + CARRY_LIFT
+        in_play = any(o.height >= top for j, o in enumerate(objs) if j != ti)
+        body = planned_body(fitted[ti], tool_radius=TOOL_RADIUS if in_play else 0.0)
+        pinfo["planned_body"] = {"tool_included": bool(in_play), "sq": body.to_dict()}
+        scn = build_planning_scenario(
+            shelf_scn, fitted, ti, name=scene_name, obstacles=obstacles, body=body
+        )
 
         t0 = time.perf_counter()
         # Default margin: a preference, not a wall. Where the passage is too narrow for it, or
@@ -536,10 +652,17 @@ def run_episode(
         # which margin was used). An explicit margin is used as given.
         schedule = [margin] if safety_margin is not None else [margin, margin / 2, 0.0]
         tried = []
-        for m in dict.fromkeys(schedule):
-            plan = _plan(scn, m, **{"time_limit": PLAN_TIME_LIMIT, **(planner_options or {})})
+        rungs = list(dict.fromkeys(schedule))
+        for m in rungs:
+            # Every rung gets the planner's complete stage (where the roadmap fails to keep a
+            # margin, the lattice often still finds a path keeping it); the rungs before the
+            # last get a shorter time limit, and running out of it also relaxes the margin.
+            last = m == rungs[-1]
+            opts = {"time_limit": PLAN_TIME_LIMIT if last else RUNG_TIME_LIMIT}
+            plan = _plan(scn, m, **{**opts, **(planner_options or {})})
             tried.append({"margin": m, "status": plan.status, "reason": plan.reason})
-            if plan.status == "success" or plan.reason not in MARGIN_RETRY_REASONS:
+            retry = MARGIN_RETRY_REASONS + (() if last else ("time_limit",))
+            if plan.status == "success" or plan.reason not in retry:
                 break
         base["safety_margin"] = m
         lap("plan", t0)

@@ -1,0 +1,246 @@
+"""Execution speed-ups keep what the simulator reports (issue 19).
+
+* the box-prefiltered contact sample equals the every-pair reference at every step;
+* the held object driven into a neighbour, grazing it, or passing it 1 mm away: the same
+  contacts at the adaptive step (coarse where nothing is close) and at the 1/240 s step;
+* coarse steps are taken only after a sample with no contact and everything clear;
+* the path IK (Newton on the numpy chain) reaches the poses the PyBullet solver reaches;
+* a reused simulator gives bit-identical physics to a fresh one; the shipped observation pose
+  is the searched one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import robots
+import robots._sim as sim_mod
+from robots._ik import REST_POSE, TCP_LINK, IKSolver, tool_down_matrices, tool_down_quat
+from robots._world import arm_base_pose
+from tests._fixtures_robots import corridor_scene, straight_path
+
+pb = pytest.importorskip("pybullet")
+
+# corridor_scene(dy): the true clearance of the carried footprint to the block along
+# straight_path is dy - 0.0385 m (exact distances, retrieval.validation.body_clearances).
+DY_CLEAR_1MM = 0.0395
+DY_OVERLAP_HALF_MM = 0.0380
+
+
+def _summary(rep):
+    first = rep.contacts[0] if rep.contacts else None
+    return {
+        "bodies": sorted({(c["body_a"], c["body_b"]) for c in rep.contacts}),
+        "first": None if first is None else (first["body_a"], first["body_b"], first["step"]),
+        "success": rep.success,
+    }
+
+
+@pytest.fixture
+def spy_samples(monkeypatch):
+    """Record (step length, min distance, shelf distance, hits) of every contact sample, and
+    check each against the every-pair reference of the same state."""
+    log = []
+    orig = sim_mod._ContactMonitor.sample
+
+    def sample(self, h):
+        out = orig(self, h)
+        ref = self.sim._contacts_now(self.target, self.others)
+        assert out[:3] == ref[:3]
+        assert out[3] == ref[3]
+        log.append((h, *out))
+        return out
+
+    monkeypatch.setattr(sim_mod._ContactMonitor, "sample", sample)
+    return log
+
+
+def test_driving_into_a_neighbour_reports_the_contact_and_the_push(spy_samples):
+    sc = corridor_scene(0.0)
+    reps = {}
+    for coarse in (True, False):
+        with robots.Simulation(sc, coarse=coarse) as sim:
+            reps[coarse] = sim.execute_se2_path(straight_path(sc), speed=0.1)
+    for rep in reps.values():
+        assert not rep.success and rep.contacts
+        assert {(c["body_a"], c["body_b"]) for c in rep.contacts} == {("target", "block")}
+        assert rep.displacements["block"] > 5e-3 and rep.min_clearance < 0
+    fast, fine = reps[True], reps[False]
+    # The same first contact, at the same simulated instant: the physics steps at the fine
+    # rate from COARSE_CLEARANCE on. (How often a pushed block loses and regains contact
+    # afterwards differs between any two integrations of the push, 85-93 episodes here.)
+    for key in ("body_a", "link_a", "body_b", "step", "time"):
+        assert fast.contacts[0][key] == fine.contacts[0][key]
+    assert fast.displacements["block"] == pytest.approx(fine.displacements["block"], rel=0.1)
+    # Every sampled state agreed with the every-pair reference (spy_samples); near and in
+    # contact the physics stepped at the fine step only.
+    _assert_coarse_only_when_clear(spy_samples, 1 / 240)
+
+
+def _assert_coarse_only_when_clear(log, dt):
+    for prev, cur in zip(log, log[1:], strict=False):
+        if cur[0] > dt * 1.5:  # a coarse step: the sample before it was clear
+            _, d, _, dshelf, hits = prev
+            assert not hits
+            assert d > sim_mod.COARSE_CLEARANCE and dshelf > sim_mod.COARSE_CLEARANCE
+
+
+@pytest.mark.parametrize(
+    "dy, touches", [(DY_OVERLAP_HALF_MM, True), (DY_CLEAR_1MM, False)], ids=["graze", "miss"]
+)
+def test_grazing_and_near_miss_are_the_same_at_both_rates(spy_samples, dy, touches):
+    sc = corridor_scene(dy)
+    reps = {}
+    for coarse in (True, False):
+        with robots.Simulation(sc, coarse=coarse) as sim:
+            reps[coarse] = sim.execute_se2_path(straight_path(sc, x_end=0.50), speed=0.1)
+    fast, fine = reps[True], reps[False]
+    assert _summary(fast)["bodies"] == _summary(fine)["bodies"]
+    assert bool(fast.contacts) == bool(fine.contacts) == touches
+    if touches:
+        for key in ("body_a", "link_a", "body_b", "step", "time"):
+            assert fast.contacts[0][key] == fine.contacts[0][key]
+    else:
+        # 1 mm of clearance is measured as 1 mm at either rate (the step is fine near it).
+        assert abs(fast.min_clearance - 0.001) < 5e-4
+        assert abs(fast.min_clearance - fine.min_clearance) < 2e-4
+        assert fast.success and fine.success
+    _assert_coarse_only_when_clear(spy_samples, 1 / 240)
+
+
+def test_free_carrying_motion_takes_coarse_steps_and_tracks_as_closely():
+    sc = corridor_scene(0.07)
+    reps = {}
+    for coarse in (True, False):
+        with robots.Simulation(sc, coarse=coarse) as sim:
+            reps[coarse] = sim.execute_se2_path(straight_path(sc, x_end=0.50), speed=0.1)
+    fast, fine = reps[True], reps[False]
+    assert fast.n_steps == fine.n_steps  # the same simulated time, in steps of 1/240 s
+    assert fast.extra["physics_steps"] < 0.75 * fine.extra["physics_steps"]
+    assert fine.extra["coarse_steps"] == 0
+    assert fast.success and fine.success and not fast.contacts
+    assert abs(fast.min_clearance - fine.min_clearance) < 2e-4
+    for key in ("tracking_error_mm", "target_tracking_error_mm"):
+        assert fast.__dict__[key]["max"] < fine.__dict__[key]["max"] + 0.1
+    np.testing.assert_allclose(fast.target_final_pose[:2], fine.target_final_pose[:2], atol=2e-4)
+
+
+def test_prefiltered_sample_equals_the_every_pair_reference_in_clutter(spy_samples):
+    sc = robots.generate_scene(2)
+    t = sc.target_object.footprint
+    # A short move and a turn in place among the neighbours, then the settle.
+    path = np.array(
+        [[*t.center, t.theta], [t.center[0] + 0.02, t.center[1], t.theta + 0.3]], dtype=float
+    )
+    with robots.Simulation(sc) as sim:
+        sim.execute_se2_path(path, settle_time=0.2)
+    assert len(spy_samples) > 100  # each compared in the spy
+
+
+def test_motor_gain_keeps_the_error_decay_per_second():
+    assert sim_mod.motor_gain(1 / 240) == sim_mod.MOTOR_GAIN_240
+    g2 = sim_mod.motor_gain(1 / 120)
+    assert (1 - g2) == pytest.approx((1 - sim_mod.MOTOR_GAIN_240) ** 2)
+
+
+# -- inverse kinematics ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def ik():
+    with IKSolver(*arm_base_pose(robots.ShelfSpec())) as solver:
+        yield solver
+
+
+def test_numpy_chain_matches_pybullet_forward_kinematics(ik):
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-2.0, 2.0, (10, 7)):
+        for link in (6, TCP_LINK, 10):
+            x, R = ik.kin.fk(q, link)
+            pos, quat = ik.fk(q, link)
+            assert np.abs(x - pos).max() < 1e-6
+            assert np.abs(R - Rotation.from_quat(quat).as_matrix()).max() < 1e-6
+    # The Jacobian is the derivative of the chain.
+    q = rng.uniform(-2.0, 2.0, 7)
+    x, R, J = ik.kin.fk_jacobian(q)
+    for j in range(7):
+        dq = np.zeros(7)
+        dq[j] = 1e-7
+        x2, R2 = ik.kin.fk(q + dq)
+        np.testing.assert_allclose((x2 - x) / 1e-7, J[:3, j], atol=1e-5)
+
+
+def test_path_ik_reaches_the_poses_of_the_pybullet_solver(ik):
+    shelf = robots.ShelfSpec()
+    z = shelf.z_board + 0.333
+    n = 150
+    xs = np.linspace(0.05, 0.5, n)
+    ys = -0.12 + 0.05 * np.sin(np.linspace(0, 3, n))
+    th = np.linspace(0.0, np.pi / 2, n)
+    r0 = ik.solve([xs[0], ys[0], z], tool_down_quat(th[0]), seed=REST_POSE)
+    res, jumps = ik.solve_path(np.c_[xs, ys, np.full(n, z)], tool_down_matrices(th), r0.q)
+    assert len(res) == n and all(r.ok for r in res)
+    assert max(jumps) < 0.05  # continuous: no branch switch
+    q_prev = r0.q
+    for k, r in enumerate(res):
+        pos, _ = ik.fk(r.q)  # checked with PyBullet's own forward kinematics
+        assert np.linalg.norm(pos - [xs[k], ys[k], z]) < 1e-6
+        ref = ik.solve([xs[k], ys[k], z], tool_down_quat(th[k]), seed=q_prev)
+        q_prev = ref.q
+        # Same self-motion branch as the PyBullet solver, within a few milliradians.
+        assert np.abs(ref.q - r.q).max() < 5e-3
+
+
+# -- reuse -------------------------------------------------------------------------------------
+def test_reused_simulator_gives_the_physics_of_a_fresh_one():
+    def run(sim, sc):
+        rep = sim.execute_se2_path(straight_path(sc), speed=0.1)
+        return (
+            len(rep.contacts),
+            rep.min_clearance,
+            rep.displacements,
+            rep.target_final_pose,
+            rep.n_steps,
+        )
+
+    a, other = corridor_scene(0.0), robots.generate_scene(3)
+    with robots.Simulation(a) as sim:
+        fresh = run(sim, a)
+    sim_mod.set_reuse(True)
+    try:
+        with sim_mod.shared_simulation(other) as sim:
+            t = other.target_object.footprint
+            sim.execute_se2_path(
+                np.array([[*t.center, t.theta], [t.center[0] + 0.03, t.center[1], t.theta]])
+            )
+            cid = sim.cid
+        with sim_mod.shared_simulation(a) as sim:
+            assert sim.cid == cid  # the same client, reset
+            reused = run(sim, a)
+    finally:
+        sim_mod.set_reuse(False)
+    assert reused == fresh
+
+
+def test_failed_episode_does_not_leave_its_simulator_for_the_next():
+    sim_mod.set_reuse(True)
+    try:
+        with pytest.raises(RuntimeError), sim_mod.shared_simulation(corridor_scene()) as sim:
+            cid = sim.cid
+            raise RuntimeError("episode failed")
+        assert not sim_mod._REUSE["sims"]
+        with sim_mod.shared_simulation(corridor_scene()) as sim:
+            assert sim.cid is not None
+    finally:
+        sim_mod.set_reuse(False)
+    assert cid is not None
+
+
+def test_shipped_observation_pose_is_the_searched_one():
+    with robots.Simulation(robots.default_scene()) as sim:
+        key = sim_mod.observation_table_key(sim.scene.shelf)
+        assert key in sim_mod._observation_table()
+        shipped = sim.observation_q()
+        searched = sim._search_observation_q()
+    np.testing.assert_array_equal(shipped, searched)
