@@ -25,9 +25,7 @@ def test_widest_route_beats_the_shortest_route_in_3d():
     assert widest.details["stage"] == "roadmap"
 
 
-@pytest.mark.parametrize(
-    "dim,seed", [(2, s) for s in range(6)] + [(3, s) for s in range(6)]
-)
+@pytest.mark.parametrize("dim,seed", [(2, s) for s in range(6)] + [(3, s) for s in range(6)])
 def test_shortcuts_and_smoothing_never_lower_the_raw_route_clearance(dim, seed):
     scn = random_scene_2d(seed, 8) if dim == 2 else random_scene_3d(seed, 10)
     raw = plan(scn, smoothing=False, shortcut=False, escalate=False)
