@@ -4,7 +4,26 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "add_scene_options"]
+
+
+def add_scene_options(p):
+    """``--objects`` and ``--noise``, shared by ``retrieval episode`` and ``retrieval batch``."""
+    p.add_argument(
+        "--objects",
+        choices=("sq", "mesh", "mixed"),
+        default="mixed",
+        help="neighbours of generated scenes: superellipse prisms, pybullet_data meshes, or"
+        " about half each (default mixed)",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        metavar="M",
+        help="Gaussian depth noise sigma in metres (default 0.002: a wrist RGB-D sensor at"
+        " shelf range, see perception.WRIST_DEPTH_NOISE)",
+    )
 
 
 def register(subparsers):
@@ -44,21 +63,7 @@ def register(subparsers):
         " see retrieval.episode.DEFAULT_SAFETY_MARGIN)",
     )
     p.add_argument("--image-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
-    p.add_argument(
-        "--objects",
-        choices=("sq", "mesh", "mixed"),
-        default="mixed",
-        help="neighbours of generated scenes: superellipse prisms, pybullet_data meshes, or"
-        " about half each (default mixed)",
-    )
-    p.add_argument(
-        "--noise",
-        type=float,
-        default=None,
-        metavar="M",
-        help="Gaussian depth noise sigma in metres (default 0.002: a wrist RGB-D sensor at"
-        " shelf range, see perception.WRIST_DEPTH_NOISE)",
-    )
+    add_scene_options(p)
     p.add_argument(
         "--out",
         default="out/episode",

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from retrieval.episode._cli import add_scene_options
+
 __all__ = ["register", "run"]
 
 
@@ -29,21 +31,7 @@ def register(subparsers):
         help="planner safety margin in metres (default: the episode default)",
     )
     p.add_argument("--image-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
-    p.add_argument(
-        "--objects",
-        choices=("sq", "mesh", "mixed"),
-        default="mixed",
-        help="neighbours of generated scenes: superellipse prisms, pybullet_data meshes, or"
-        " about half each (default mixed)",
-    )
-    p.add_argument(
-        "--noise",
-        type=float,
-        default=None,
-        metavar="M",
-        help="Gaussian depth noise sigma in metres (default 0.002: a wrist RGB-D sensor at"
-        " shelf range, see perception.WRIST_DEPTH_NOISE)",
-    )
+    add_scene_options(p)
     p.add_argument(
         "--timeout",
         type=float,

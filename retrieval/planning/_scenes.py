@@ -148,13 +148,12 @@ def maze_2d():
     )
 
 
-def pillars_3d():
-    """Four box pillars across the space: gaps 0.3, 0.8, 0.3 m against a drone 0.4 x 1.2 m."""
+def _pillars(name, spans, meta):
+    """Four box pillars across a 20 x 12 x 8 m space at x = 10 m, their y extents ``spans``."""
     hx, hz, cz = 1.0, 5.0, 4.0
-    spans = [(-1.0, 2.85), (3.15, 5.6), (6.4, 8.85), (9.15, 13.0)]
     obs = tuple(_box3((10.0, 0.5 * (a + b), cz), (hx, 0.5 * (b - a), hz)) for a, b in spans)
     return Scenario(
-        "pillars-3d",
+        name,
         3,
         (0.0, 0.0, 0.0),
         (20.0, 12.0, 8.0),
@@ -162,8 +161,14 @@ def pillars_3d():
         (3.0, 6.0, 4.0, 0.0, 0.0, 0.0, 1.0),
         (17.0, 6.0, 4.0),
         obs,
-        {"units": "m", "gaps_m": [0.3, 0.8, 0.3], "passable": "obstacles 1-2"},
+        {"units": "m", **meta},
     )
+
+
+def pillars_3d():
+    """Four box pillars across the space: gaps 0.3, 0.8, 0.3 m against a drone 0.4 x 1.2 m."""
+    spans = [(-1.0, 2.85), (3.15, 5.6), (6.4, 8.85), (9.15, 13.0)]
+    return _pillars("pillars-3d", spans, {"gaps_m": [0.3, 0.8, 0.3], "passable": "obstacles 1-2"})
 
 
 def trap_3d():
@@ -246,20 +251,8 @@ def common_3d():
 def blocked_pillars_3d():
     """``pillars-3d`` with every gap (0.30, 0.35, 0.30 m) narrower than the drone's 0.4 m
     minor axis: the 3D scene built to fail (``meta["expect"] == "failure"``)."""
-    hx, hz, cz = 1.0, 5.0, 4.0
     spans = [(-1.0, 2.85), (3.15, 5.825), (6.175, 8.85), (9.15, 13.0)]
-    obs = tuple(_box3((10.0, 0.5 * (a + b), cz), (hx, 0.5 * (b - a), hz)) for a, b in spans)
-    return Scenario(
-        "blocked-pillars-3d",
-        3,
-        (0.0, 0.0, 0.0),
-        (20.0, 12.0, 8.0),
-        DRONE_3D,
-        (3.0, 6.0, 4.0, 0.0, 0.0, 0.0, 1.0),
-        (17.0, 6.0, 4.0),
-        obs,
-        {"units": "m", "expect": "failure", "gaps_m": [0.3, 0.35, 0.3]},
-    )
+    return _pillars("blocked-pillars-3d", spans, {"expect": "failure", "gaps_m": [0.3, 0.35, 0.3]})
 
 
 BUILTIN_SCENARIOS = {
