@@ -1176,7 +1176,8 @@ def write_observation_table(scenes=None):
     """Search the observation pose of each scene's shelf and write the shipped table.
 
     Default: the default scene (its shelf is also every generated scene's). Run
-    ``python -m robots._sim`` after changing the arm, the shelf defaults or the search.
+    ``python -c "import robots._sim as s; s.write_observation_table()"`` after changing the
+    arm, the shelf defaults or the search (``tests/test_sim_throughput.py`` checks the table).
     """
     import robots
 
