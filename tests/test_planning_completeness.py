@@ -32,11 +32,10 @@ def test_robot_must_turn_through_a_low_window_the_roadmap_alone_fails():
     assert p.details["roadmap_failure"]["reason"] in ("no_path", "validation_failed")
     ok, why = independent_check_2d(scn, p.poses, n_boundary=300, step=1e-3)
     assert ok, why
-    # It really turned: upright in the pocket, and through the window tilted by > 20 degrees.
-    window = np.abs(p.poses[:, 0] - 0.55) < 0.02
     dense = check_path(scn, p.poses)
     assert dense.ok and dense.min_body_clearance > 0.0
-    assert window.any() or np.ptp(p.poses[:, 2]) > np.deg2rad(20.0)
+    # It really turned: start and goal are upright, and it left the pocket tilted by > 20 deg.
+    assert np.ptp(p.poses[:, 2]) > np.deg2rad(20.0)
 
 
 def test_window_lower_than_anything_that_fits_is_no_path_with_the_bound_not_a_cause():

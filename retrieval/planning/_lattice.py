@@ -490,7 +490,7 @@ def _gap_anchors(scn, n):
     passage's free band lies (a grid anchored elsewhere may straddle the band)."""
     if len(scn.obstacles) < 2 or n <= 0:
         return []
-    pairs, res = pairwise_distances(scn.obstacles)
+    _, res = pairwise_distances(scn.obstacles)
     r_min = float(np.min(scn.robot.axes))
     slack = res.distance - 2.0 * r_min
     ok = (~res.overlap) & (slack > 0) & (res.distance < 2.0 * scn.robot.bounding_radius)
