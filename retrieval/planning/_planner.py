@@ -8,13 +8,14 @@ body check fails), ``orient``, ``shortcut``, ``smooth`` and ``validate`` (exact 
 
 from __future__ import annotations
 
+import os
 import time
 
 import networkx as nx
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from retrieval.errors import ValidationError
+from retrieval.errors import PlanningFailure, ValidationError
 from retrieval.planning._connect import _ConnectMixin
 from retrieval.planning._diagram import (
     VoronoiDiagram,
@@ -29,8 +30,10 @@ from retrieval.planning._pathing import _PathMixin
 from retrieval.planning._plan import PLANNER_NAME, Plan
 from retrieval.planning._robot import robot_model
 from retrieval.planning._route import bottleneck_clearance, link_clearance
+from retrieval.planning._tighten import tighten_path
 from retrieval.planning._util import _TimeUp, check_time
-from retrieval.validation import check_path, path_metrics
+from retrieval.scenario import Scenario, load_scenario
+from retrieval.validation import body_clearances, check_path, path_metrics
 
 __all__ = ["plan", "build_roadmap", "Roadmap"]
 
@@ -57,7 +60,10 @@ def _options(
     roadmap_attempts=_ROADMAP_ATTEMPTS,
     escalate=True,
     route_clearance=1.0,
+    tighten=True,
 ):
+    if not isinstance(tighten, bool):
+        raise ValidationError("tighten", tighten, "expected True or False")
     if (
         isinstance(route_clearance, bool)
         or not isinstance(route_clearance, (int, float, np.floating))
@@ -432,14 +438,27 @@ class Roadmap(_ConnectMixin, _PathMixin):
             return "raw (shortcuts lowered the clearance)", rows, raw
         return None
 
+    def _tightened(self, scn, poses, chk):
+        """``(poses, check, info)`` of the path pulled tight, where that is shorter and its
+        exact body clearance is not lower; ``(poses, chk, None)`` otherwise."""
+        tight, info = tighten_path(scn, poses, chk.min_body_clearance, self._deadline)
+        dim = scn.dim
+        before = path_metrics(poses, dim)["arc_length"]
+        after = path_metrics(tight, dim)["arc_length"]
+        if after >= before:
+            return poses, chk, None
+        o = self.options
+        new = check_path(scn, tight, max_step=o["max_step"], max_angle=o["max_angle"])
+        if new.ok and new.min_body_clearance >= chk.min_body_clearance - chk.certified_tol:
+            return tight, new, {"arc_before": before, "arc_after": after, **info}
+        return poses, chk, None
+
     def _margin_floor(self, scn):
         """Body clearance a plan must keep: the safety margin, or less where the start or the
         goal pose itself is closer than that to an obstacle (no path can do better there)."""
         margin = self.options["safety_margin"]
         if margin <= 0 or not scn.obstacles:
             return 0.0
-        from retrieval.validation import body_clearances
-
         ends = [np.asarray(scn.start, float)]
         if scn.goal_orientation is not None:
             ends.append(np.asarray(scn.goal, float))
@@ -447,6 +466,11 @@ class Roadmap(_ConnectMixin, _PathMixin):
         return float(min(margin, end_clear))
 
     def _success(self, scn, timing, t0, poses, raw, label, chk):
+        tight = None
+        if self.options["tighten"]:
+            tic = time.perf_counter()
+            poses, chk, tight = self._tightened(scn, poses, chk)
+            timing["tighten"] = time.perf_counter() - tic
         m = path_metrics(poses, scn.dim)
         timing["total"] = timing.get("build_total", 0.0) + time.perf_counter() - t0
         return Plan(
@@ -465,17 +489,17 @@ class Roadmap(_ConnectMixin, _PathMixin):
             smoothing=label if self.options["smoothing"] or label != "raw" else "off",
             check=chk,
             scenario=scn,
-            details={"stage": "roadmap", "attempts": getattr(self, "_attempts", 1)},
+            details={
+                "stage": "roadmap",
+                "attempts": getattr(self, "_attempts", 1),
+                "tightened": tight,
+            },
         )
 
     # -- failure diagnosis -----------------------------------------------------------------
 
 
 def _load(scenario):
-    import os
-
-    from retrieval.scenario import Scenario, load_scenario
-
     if not isinstance(scenario, (Scenario, dict, str, os.PathLike)):
         raise ValidationError(
             "scenario", type(scenario).__name__, "expected a Scenario, a mapping, a path or a name"
@@ -498,14 +522,13 @@ def build_roadmap(
     roadmap_attempts=_ROADMAP_ATTEMPTS,
     escalate=True,
     route_clearance=1.0,
+    tighten=True,
 ):
     """Build the SQ-Voronoi roadmap of a scenario (its obstacles and robot shape).
 
     Parameters are those of :func:`plan`. Raises ``ValidationError`` for malformed options.
     A time limit hit during the build raises ``PlanningFailure("time_limit", ...)``.
     """
-    from retrieval.errors import PlanningFailure
-
     scenario = _load(scenario)
     _options(
         growth,
@@ -518,6 +541,7 @@ def build_roadmap(
         roadmap_attempts,
         escalate,
         route_clearance,
+        tighten,
     )
     if max_step is None:
         # 1 mm for the paper's 10 mm-minor-axis object, the same relative resolution elsewhere.
@@ -535,6 +559,7 @@ def build_roadmap(
         roadmap_attempts=int(roadmap_attempts),
         escalate=escalate,
         route_clearance=float(route_clearance),
+        tighten=tighten,
     )
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + time_limit
@@ -562,6 +587,7 @@ def plan(
     roadmap_attempts=_ROADMAP_ATTEMPTS,
     escalate=True,
     route_clearance=1.0,
+    tighten=True,
 ):
     """Plan an SE(2)/SE(3) path for the scenario's robot SQ with the SQ-Voronoi method.
 
@@ -598,6 +624,9 @@ def plan(
         In [0, 1]: the roadmap route is the shortest among routes whose every edge keeps at
         least this fraction of the best achievable bottleneck clearance (1: the widest route,
         the default; 0: the paper's shortest route). See ``retrieval/planning/_route.py``.
+    tighten : bool
+        Pull the validated path tight (elastic band, ``_tighten.py``) without lowering its body
+        clearance: the route keeps its bottleneck, the open stretches get short (default).
     escalate : bool
         Hand roadmap failures to the complete stage (default). False: the paper's roadmap alone
         (its failures are then ``no_path`` / ``validation_failed``, never a claimed cause),
@@ -609,8 +638,6 @@ def plan(
         Never raises for planning failures; ``status == "failure"`` with a ``reason`` code.
     """
     t0 = time.perf_counter()
-    from retrieval.errors import PlanningFailure
-
     scenario = _load(scenario)
     try:
         rm = build_roadmap(
@@ -627,6 +654,7 @@ def plan(
             roadmap_attempts=roadmap_attempts,
             escalate=escalate,
             route_clearance=route_clearance,
+            tighten=tighten,
         )
     except PlanningFailure as e:
         empty = np.zeros((0, 3 if scenario.dim == 2 else 7))
