@@ -26,14 +26,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from perception import perceive  # noqa: E402
-from perception._cli import (  # noqa: E402
+from perception import add_depth_noise, perceive, shelf_params  # noqa: E402
+from retrieval.episode._cli_perceive import (  # noqa: E402
     evaluate,
     observe_scene,
-    shelf_params,
     write_json_atomic,
 )
-from perception._synthetic import add_depth_noise  # noqa: E402
 
 GOALS = {
     "recall_wide": ("recall, objects wider than 2 cm", ">=", 1.0),

@@ -15,13 +15,27 @@ Per true object kind (the mesh kinds, and the superellipse/box/cylinder prisms):
   object (an object's parts and fragments count as one), over those plus the perceived objects
   that are mostly shelf (over all kinds; per kind, the objects split into several perceived
   objects are counted as ``split``);
-* containment: how far the true footprint sticks out of the union of *all* obstacles handed
-  to the planner (``result.obstacles`` where perception has them, else every fitted
-  superellipse), on a 0.25 mm raster: median, 95th percentile, max over the visible objects;
+* containment (``perception._containment.stick_out``): how far the true footprint sticks
+  out of the union of *all* obstacles handed to the planner (``result.obstacles`` where
+  perception has them, else every fitted superellipse), on a 0.25 mm raster: median, 95th
+  percentile, max over the visible objects;
 * area overhead: area of the obstacles of the perceived objects matched to a true object
   over its true area (median, p95);
 * centre error: centroid of those obstacles against the true footprint's centroid;
 * frame time: ``perceive``'s total, median and p95 over the frames.
+
+``--figure OUT.png`` draws one scene (``--figure-seed``) from above: the shelf, each object's
+true footprint (filled, the target in blue), the obstacles perception hands the planner
+(outlines, one colour per perceived object), and the parts of the footprints that stick out of
+them (red), with the depth image and the perceived segments beside it::
+
+    .venv/bin/python benchmarks/bench_real_objects.py --scenes 24 --figure results/real.png
+
+``--first-frame N`` also times the first frame of N fresh processes (after set-up: the kernels
+cached by ``scripts/setup.sh``): ``import perception`` and the first ``perceive``, wall and CPU,
+median over the processes::
+
+    .venv/bin/python benchmarks/bench_real_objects.py --scenes 1 --first-frame 5
 
 Observations are cached as ``.npz`` (``--cache``). ``--baseline DIR`` also runs the same
 evaluation, on the same cached frames and noise, with the perception package found in ``DIR``
@@ -114,11 +128,11 @@ def observe(seed, n_objects, mix, cache):
 
 # -- evaluation (any perception version) -----------------------------------------------------
 def _stick_out_fn():
-    """``perception._metrics.stick_out`` of *this* tree (also when a baseline's perception is
-    imported): one implementation of the measure, whatever is measured."""
+    """``perception._containment.stick_out`` of *this* tree (also when a baseline's perception
+    is imported): one implementation of the measure, whatever is measured."""
     import importlib.util
 
-    path = os.path.join(_ROOT, "perception", "_metrics.py")
+    path = os.path.join(_ROOT, "perception", "_containment.py")
     spec = importlib.util.spec_from_file_location("_bench_metrics", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -197,9 +211,7 @@ def _q(v, scale=1.0):
 
 
 def run_eval(paths, sigma, min_visible):
-    from perception import perceive
-    from perception._cli import shelf_params
-    from perception._synthetic import add_depth_noise
+    from perception import add_depth_noise, perceive, shelf_params
 
     class _S:
         def __init__(self, lim):
@@ -253,6 +265,108 @@ def run_eval(paths, sigma, min_visible):
         key=lambda r: -r["stick_out"],
     )[:10]
     return out
+
+
+# -- figure ------------------------------------------------------------------------------------
+def draw_figure(path, seed, data, sigma):
+    """The scene of ``data`` from above with truth, obstacles and stick-outs (PNG at ``path``)."""
+    import matplotlib  # only for the figure
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # only for the figure
+    from matplotlib.collections import PolyCollection  # only for the figure
+
+    from perception import add_depth_noise, perceive, shelf_params
+
+    class _S:
+        def __init__(self, lim):
+            self.shelf = type(
+                "S", (), dict(zip(("x_min", "x_max", "y_min", "y_max"), lim, strict=True))
+            )()
+
+    depth = data["depth"]
+    if sigma > 0:
+        depth = add_depth_noise(depth, sigma, 0.0, np.random.default_rng(10_000 + seed))
+    res = perceive(depth, data["K"], data["T"], params=shelf_params(_S(data["shelf"])))
+    obst, owner = _obstacles(res)
+    stick_out = _stick_out_fn()
+    xy, off, pown = data["poly_xy"], data["poly_off"], data["poly_owner"]
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.2), gridspec_kw={"width_ratios": [1, 1.25]})
+    ax0.imshow(depth, cmap="gray_r")
+    lab = np.ma.masked_less_equal(res.label_image, 0)
+    ax0.imshow(lab, cmap="tab20", alpha=0.45, interpolation="nearest")
+    ax0.set_title(f"depth (noise {sigma * 1e3:.0f} mm) and perceived segments")
+    ax0.set_axis_off()
+    x0, x1, y0, y1 = data["shelf"].tolist()
+    ax1.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.2))
+    worst = 0.0
+    for i in range(len(data["kinds"])):
+        polys = [xy[off[j] : off[j + 1]] for j in np.flatnonzero(pown == i)]
+        color = "#4a7fd1" if bool(data["target"][i]) else "#b5b5b5"
+        ax1.add_collection(PolyCollection(polys, facecolors=color, edgecolors="none", alpha=0.8))
+        if bool(data["target"][i]) or data["visible_px"][i] < 150:
+            continue
+        d, union, truth, (X, Y) = stick_out(polys, obst, RES, CROP_MARGIN)
+        out = truth & ~union
+        if out.any():
+            ax1.scatter(X[out], Y[out], s=0.3, c="#d62728", marker=".", lw=0)
+        worst = max(worst, d)
+        c = np.concatenate(polys).mean(axis=0)
+        ax1.annotate(str(data["kinds"][i]), c, fontsize=6, ha="center", va="center")
+    cmap = plt.get_cmap("tab20")
+    for sq, k in zip(obst, owner, strict=True):
+        b = sq.sample_boundary(160)
+        ax1.plot(*np.vstack([b, b[:1]]).T, color=cmap(k % 20), lw=1.0)
+    ax1.set_aspect("equal")
+    ax1.set_xlim(x0 - 0.02, x1 + 0.02)
+    ax1.set_ylim(y0 - 0.02, y1 + 0.02)
+    ax1.set_xlabel("x (m)")
+    ax1.set_ylabel("y (m)")
+    ax1.set_title(
+        f"seed {seed}: true footprints (grey; target blue), {len(obst)} obstacles (outlines),"
+        f" stick-out (red) max {worst * 1e3:.1f} mm",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=150)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+_FIRST_FRAME = """
+import sys, time
+t0, c0 = time.perf_counter(), time.process_time()
+import numpy as np
+from perception import perceive, shelf_params
+t1, c1 = time.perf_counter(), time.process_time()
+z = np.load(sys.argv[1])
+class S:
+    shelf = type("S", (), dict(zip(("x_min", "x_max", "y_min", "y_max"), z["shelf"])))()
+t2, c2 = time.perf_counter(), time.process_time()
+perceive(z["depth"], z["K"], z["T"], params=shelf_params(S))
+t3, c3 = time.perf_counter(), time.process_time()
+print(t1 - t0, c1 - c0, t3 - t2, c3 - c2)
+"""
+
+
+def first_frame(path, n, root):
+    """Wall and CPU seconds of ``import perception`` and of the first ``perceive`` (of the
+    frame at ``path``) in ``n`` fresh processes: medians."""
+    rows = []
+    for _ in range(n):
+        out = subprocess.run(
+            [sys.executable, "-c", _FIRST_FRAME, path],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=root,
+            env=dict(os.environ, PYTHONPATH=root),
+        )
+        rows.append([float(v) for v in out.stdout.split()])
+    med = np.median(np.array(rows), axis=0)
+    keys = ("import_wall", "import_cpu", "first_wall", "first_cpu")
+    return dict(zip(keys, med.tolist(), strict=True))
 
 
 # -- report ------------------------------------------------------------------------------------
@@ -318,6 +432,14 @@ def print_table(after, before=None):
         print(f"  {label:<34} {v:8.3f} {op} {goal:<6} {'met' if ok else 'NOT met'}")
 
 
+def _write_json(path, data):
+    """Write ``data`` as JSON to a temporary file beside ``path``, then rename it over."""
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1)
+    os.replace(tmp, path)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=24)
@@ -331,6 +453,9 @@ def main(argv=None):
     ap.add_argument("--root", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--eval-only", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--figure", default=None, metavar="PNG", help="draw one scene, see above")
+    ap.add_argument("--figure-seed", type=int, default=None, help="default: the first seed")
+    ap.add_argument("--first-frame", type=int, default=0, metavar="N", help="see above")
     args = ap.parse_args(argv)
     sys.path.insert(0, os.path.abspath(args.root or _ROOT))
     if args.sigma is None:
@@ -344,8 +469,7 @@ def main(argv=None):
             for s in seeds
         ]
         out = run_eval(paths, args.sigma, args.min_visible_px)
-        with open(args.json, "w") as f:
-            json.dump(out, f)
+        _write_json(args.json, out)
         return 0
     t0 = time.perf_counter()
     paths = []
@@ -378,8 +502,19 @@ def main(argv=None):
         [(r["seed"], r["kind"], round(1e3 * r["stick_out"], 1)) for r in after["worst"][:6]],
     )
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"after": after, "before": before, "args": vars(args)}, f, indent=1)
+        _write_json(args.json, {"after": after, "before": before, "args": vars(args)})
+    if args.first_frame:
+        ff = first_frame(paths[0][1], args.first_frame, os.path.abspath(args.root or _ROOT))
+        print(
+            f"first frame of a fresh process (median of {args.first_frame}): import perception"
+            f" {ff['import_wall']:.3f} s wall / {ff['import_cpu']:.3f} s CPU, first perceive"
+            f" {ff['first_wall']:.3f} s wall / {ff['first_cpu']:.3f} s CPU"
+        )
+    if args.figure:
+        seed = args.first_seed if args.figure_seed is None else args.figure_seed
+        z = np.load(observe(seed, args.n_objects, args.objects, args.cache), allow_pickle=False)
+        draw_figure(args.figure, seed, {k: z[k] for k in z.files}, args.sigma)
+        print(f"figure -> {args.figure}")
     return 0
 
 

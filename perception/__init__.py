@@ -1,30 +1,32 @@
-"""Perception: one depth image of a shelf to superellipse footprints in the world frame.
+"""Perception: one depth image of a shelf to obstacles (superellipse footprints) in the world frame.
 
-Pipeline (plain arrays in, superellipses out; no simulator imports):
-:func:`depth_to_points` -> :func:`fit_shelf_plane` (Open3D RANSAC) -> :func:`object_points`
-(height threshold, statistical outlier removal) -> :func:`build_heightmap` (1 mm top-down grid)
--> :func:`segment_heightmap` (OpenCV morphology, connected components, distance transform and
-watershed, height jumps; the level-set tree of the split analysis grown by a compiled
-union-find) -> :func:`fit_objects` / :func:`fit_superellipses` (a robust Levenberg-Marquardt
-over all objects and starts, compiled with Numba; a vectorized NumPy version and
-``scipy.optimize.least_squares`` as references). :func:`perceive` runs them all and times each
-stage. The two compiled kernels are built on first use and cached on disk (a few seconds,
-once per installation).
+A frame passes the stages once, in order, each one module (plain arrays in, superellipses out;
+no simulator imports):
+
+* points (:mod:`perception._points`): :func:`validate_inputs`, :func:`depth_to_points`,
+  :func:`object_points` (height threshold, organized statistical outlier removal);
+* plane (:mod:`perception._plane`): :func:`fit_shelf_plane` (RANSAC, total least squares);
+* height map (:mod:`perception._heightmap`): :func:`build_heightmap` (1 mm top-down grid);
+* segment (:mod:`perception._segment`, kernels in :mod:`perception._segment_kernels`):
+  :func:`segment_heightmap` (OpenCV morphology and watershed, height jumps, the split tree of
+  the distance transform, fragments merged into one segment per object);
+* fit (:mod:`perception._edges` for the sub-pixel outlines, :mod:`perception._fit`, LM kernel
+  in :mod:`perception._fit_kernels`): :func:`fit_superellipses`;
+* check (:mod:`perception._quality`, :mod:`perception._obstacles` with
+  :mod:`perception._enclose`): the fit's quality flags, and obstacles that contain what was
+  seen of each object by construction.
+
+:func:`perceive` (:mod:`perception._pipeline`) runs them all and times each stage. Accuracy
+measures for tests and benchmarks: :mod:`perception._metrics`, and the containment of true
+footprints in the obstacles, :mod:`perception._containment`. The per-pixel and per-point loops
+are compiled with Numba and cached on disk (``python -m perception._warmup``, run by
+``scripts/setup.sh``). Importing this package stays light: the stage modules (NumPy, OpenCV,
+Numba) load on first use of their names.
 """
 
-from perception._cli import shelf_params
-from perception._fit import (
-    canonical_params,
-    eps_from_area_ratio,
-    fit_superellipse,
-    fit_superellipses,
-)
-from perception._heightmap import build_heightmap, points_to_cells
+import importlib
+
 from perception._metrics import footprint_iou, match_objects, object_errors
-from perception._pipeline import fit_objects, object_points, perceive
-from perception._plane import fit_shelf_plane
-from perception._points import depth_to_points, organized_outlier_mask, validate_inputs
-from perception._segment import segment_heightmap
 from perception._synthetic import (
     WRIST_DEPTH_NOISE,
     Prism,
@@ -34,6 +36,7 @@ from perception._synthetic import (
     render_prisms,
 )
 from perception._types import (
+    ROI_MARGIN,
     STATUS_NO_PLANE,
     STATUS_NOTHING_SEEN,
     STATUS_OK,
@@ -43,11 +46,32 @@ from perception._types import (
     PerceptionParams,
     PerceptionResult,
     PlaneModel,
+    canonical_params,
+    shelf_params,
 )
+
+# Names of the stage modules, loaded on first access (PEP 562): ``import perception`` must not
+# load OpenCV and Numba (tests/test_imports.py), the stages import them at their top.
+_LAZY = {
+    "perceive": "perception._pipeline",
+    "fit_objects": "perception._pipeline",
+    "validate_inputs": "perception._points",
+    "depth_to_points": "perception._points",
+    "object_points": "perception._points",
+    "organized_outlier_mask": "perception._points",
+    "fit_shelf_plane": "perception._plane",
+    "build_heightmap": "perception._heightmap",
+    "points_to_cells": "perception._heightmap",
+    "segment_heightmap": "perception._segment",
+    "fit_superellipse": "perception._fit",
+    "fit_superellipses": "perception._fit",
+    "eps_from_area_ratio": "perception._fit",
+}
 
 __all__ = [
     "perceive",
     "shelf_params",
+    "ROI_MARGIN",
     "PerceptionParams",
     "PerceptionResult",
     "FittedObject",
@@ -80,3 +104,16 @@ __all__ = [
     "add_depth_noise",
     "WRIST_DEPTH_NOISE",
 ]
+
+
+def __getattr__(name):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'perception' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -1,12 +1,25 @@
-"""Top-down orthographic height map of the object points in the plane frame."""
+"""The height-map stage: a top-down orthographic height map of the object points in the plane
+frame, the median point spacing on the top faces, and the points' segments.
+
+The per-point loops are compiled (Numba, cached next to this file), one pass over the points:
+``np.maximum.at``, ``np.bincount``, the cell arithmetic and their temporaries cost 1.4 ms per
+frame of 24k object points, the spacing 0.9 ms.
+"""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from perception._types import HeightMap
 
-__all__ = ["build_heightmap", "points_to_cells", "percentile_linear"]
+__all__ = [
+    "build_heightmap",
+    "points_to_cells",
+    "percentile_linear",
+    "median_spacing",
+    "cell_labels",
+]
 
 _MARGIN_CELLS = 4
 _MAX_CELLS = 4096  # per side; a 1 mm grid of 4 m is far beyond any shelf
@@ -41,10 +54,7 @@ def _grid(uv, resolution):
 
 
 def _build_heightmap_cells(uv, heights, resolution):
-    """:func:`build_heightmap`, also returning each point's flat cell (-1 off the grid), by
-    the compiled :func:`perception._heightmap_jit.cell_maxima`."""
-    from perception._heightmap_jit import cell_maxima
-
+    """:func:`build_heightmap`, also returning each point's flat cell (-1 off the grid)."""
     uv = np.ascontiguousarray(uv, float)
     lo, size = _grid(uv, resolution)
     hmax, count, cell = cell_maxima(
@@ -60,25 +70,6 @@ def _build_heightmap_cells(uv, heights, resolution):
         height=hmax, count=count, u0=float(lo[0]), v0=float(lo[1]), resolution=float(resolution)
     )
     return hm, cell
-
-
-def _build_heightmap_numpy(uv, heights, resolution):
-    """:func:`build_heightmap` in array operations (the compiled kernel's reference)."""
-    lo, size = _grid(uv, resolution)
-    cols, rows, ok = _cells(uv, lo, resolution, size)
-    flat = rows[ok] * size[0] + cols[ok]
-    hmax = np.full(size[0] * size[1], -np.inf)
-    np.maximum.at(hmax, flat, heights[ok])
-    count = np.bincount(flat, minlength=size[0] * size[1]).reshape(size[1], size[0])
-    hmax = hmax.reshape(size[1], size[0])
-    hmax[~np.isfinite(hmax)] = np.nan
-    return HeightMap(
-        height=hmax.astype(np.float32),
-        count=count.astype(np.int32),
-        u0=float(lo[0]),
-        v0=float(lo[1]),
-        resolution=float(resolution),
-    )
 
 
 def _cells(uv, lo, resolution, size):
@@ -109,3 +100,97 @@ def percentile_linear(x, q):
     hi = min(lo + 1, x.size - 1)
     part = np.partition(x, [lo, hi])
     return float(part[lo] + (pos - lo) * (float(part[hi]) - float(part[lo])))
+
+
+# -- compiled kernels ------------------------------------------------------------------------
+@numba.njit(cache=True)
+def cell_maxima(uv, heights, u0, v0, resolution, width, height):
+    """Highest point and point count per cell of a ``height x width`` grid at ``(u0, v0)``.
+
+    Parameters
+    ----------
+    uv : ndarray, shape (n, 2)
+        Plane coordinates.
+    heights : ndarray, shape (n,)
+        Finite heights.
+    u0, v0, resolution : float
+        Grid origin (lower corner of cell (0, 0)) and cell size.
+    width, height : int
+        Columns and rows.
+
+    Returns
+    -------
+    hmax : ndarray, shape (height, width), float32
+        NaN in empty cells.
+    count : ndarray, shape (height, width), int32
+    cell : ndarray, shape (n,), int64
+        Flat cell of each point (``row * width + col``), -1 off the grid.
+    """
+    n = uv.shape[0]
+    top = np.full(width * height, -np.inf)
+    count = np.zeros(width * height, np.int32)
+    cell = np.empty(n, np.int64)
+    for i in range(n):
+        c = np.int64(np.floor((uv[i, 0] - u0) / resolution))
+        r = np.int64(np.floor((uv[i, 1] - v0) / resolution))
+        if c < 0 or c >= width or r < 0 or r >= height:
+            cell[i] = -1
+            continue
+        f = r * width + c
+        cell[i] = f
+        count[f] += 1
+        if heights[i] > top[f]:
+            top[f] = heights[i]
+    hmax = np.empty(width * height, np.float32)
+    for f in range(width * height):
+        hmax[f] = np.float32(top[f]) if count[f] else np.float32(np.nan)
+    return hmax.reshape(height, width), count.reshape(height, width), cell
+
+
+@numba.njit(cache=True)
+def median_spacing(points, origin, normal, focal):
+    """Median of ``range / (focal * max(|cos incidence|, 0.2))`` over the points.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3)
+    origin, normal : ndarray, shape (3,)
+        Camera centre and plane normal.
+    focal : float
+        Focal length (pixels).
+    """
+    n = points.shape[0]
+    vals = np.empty(n)
+    for i in range(n):
+        x = points[i, 0] - origin[0]
+        y = points[i, 1] - origin[1]
+        z = points[i, 2] - origin[2]
+        rng = np.sqrt(x * x + y * y + z * z)
+        cos_inc = abs(x * normal[0] + y * normal[1] + z * normal[2]) / max(rng, 1e-12)
+        vals[i] = rng / (focal * max(cos_inc, 0.2))
+    return np.median(vals)
+
+
+@numba.njit(cache=True)
+def cell_labels(labels, grown, cell):
+    """Segment of each point from its cell: ``labels`` where positive, else the grown map.
+
+    As ``np.where(labels > 0, labels, grown).astype(int32)[cell]`` (0 where ``cell`` is -1),
+    reading only the points' cells.
+
+    Parameters
+    ----------
+    labels : ndarray, shape (h, w), int32
+    grown : ndarray, shape (h, w), float32
+        ``labels`` dilated (as float32: OpenCV's dilation of a label image).
+    cell : ndarray, shape (n,), int64
+        Flat cell of each point, -1 off the grid.
+    """
+    lab = labels.ravel()
+    gro = grown.ravel()
+    out = np.zeros(cell.shape[0], np.int32)
+    for i in range(cell.shape[0]):
+        f = cell[i]
+        if f >= 0:
+            out[i] = lab[f] if lab[f] > 0 else np.int32(gro[f])
+    return out

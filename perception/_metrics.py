@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["footprint_iou", "match_objects", "object_errors", "angle_error", "stick_out"]
+from perception._types import canonical_params
+
+__all__ = ["footprint_iou", "match_objects", "object_errors", "angle_error"]
 
 
 def footprint_iou(sq_a, sq_b, resolution=0.0005):
@@ -41,8 +43,6 @@ def angle_error(theta_a, theta_b):
 
 
 def _canonical(sq):
-    from perception._fit import canonical_params
-
     return canonical_params(sq.a, sq.b, sq.theta)
 
 
@@ -91,6 +91,7 @@ def match_objects(truths, fitted, gate=0.02):
     list of (int, int)
         ``(truth_index, fitted_index)`` pairs.
     """
+    # Here, not at the top: the package root imports this module and stays light (0.37 s).
     from scipy.optimize import linear_sum_assignment
 
     if not truths or not fitted:
@@ -104,61 +105,3 @@ def match_objects(truths, fitted, gate=0.02):
     cost = np.where(ok, d, 1e6)
     rows, cols = linear_sum_assignment(cost)
     return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if ok[r, c]]
-
-
-def _raster_inside(sq, X, Y):
-    """Boolean raster of a superellipse (gauge <= 1) at the grid points ``X, Y``."""
-    c, s = np.cos(sq.theta), np.sin(sq.theta)
-    dx, dy = X - sq.center[0], Y - sq.center[1]
-    u = np.abs(c * dx + s * dy) / sq.a
-    v = np.abs(c * dy - s * dx) / sq.b
-    m = np.maximum(u, v)
-    q = np.minimum(u, v) / np.where(m > 0, m, 1.0)
-    return m * (1.0 + q ** (2.0 / sq.eps)) ** (sq.eps / 2.0) <= 1.0
-
-
-def stick_out(polygons, obstacles, resolution=0.00025, margin=0.03):
-    """How far a true footprint sticks out of the union of obstacles (m).
-
-    Parameters
-    ----------
-    polygons : list of ndarray, each shape (k_i, 2)
-        Convex polygons whose union is the true footprint (world ``xy``).
-    obstacles : sequence of Superellipse
-        Everything handed to the planner.
-    resolution : float
-        Raster step (m); the result is exact to about one step.
-    margin : float
-        Raster margin around the footprint (m): a footprint farther than this from every
-        obstacle reports the distance to the margin's edge at least (nothing near it).
-
-    Returns
-    -------
-    excess : float
-        Largest distance from a footprint point to the union (0: contained).
-    covered : ndarray, shape (ny, nx), bool
-        The union's raster on the footprint's grid (for area measures); with ``truth``, the
-        footprint's raster, and ``grid`` ``(X, Y)``, as the third and fourth values.
-    """
-    import cv2
-
-    allp = np.concatenate([np.asarray(p, float) for p in polygons])
-    lo, hi = allp.min(0) - margin, allp.max(0) + margin
-    nx, ny = (np.ceil((hi - lo) / resolution).astype(int) + 1).tolist()
-    X, Y = np.meshgrid(lo[0] + resolution * np.arange(nx), lo[1] + resolution * np.arange(ny))
-    truth = np.zeros((ny, nx), np.uint8)
-    for p in polygons:
-        pix = np.round((np.asarray(p, float) - lo) / resolution * 16).astype(np.int32)
-        cv2.fillConvexPoly(truth, pix, 1, lineType=cv2.LINE_8, shift=4)
-    truth = truth.astype(bool)
-    union = np.zeros((ny, nx), bool)
-    for s in obstacles:
-        r = max(s.a, s.b)
-        if np.all(np.asarray(s.center) - r <= hi) and np.all(np.asarray(s.center) + r >= lo):
-            union |= _raster_inside(s, X, Y)
-    if not truth.any():
-        return 0.0, union, truth, (X, Y)
-    if not union.any():
-        return float(np.hypot(*(hi - lo)) / 2), union, truth, (X, Y)
-    dist = cv2.distanceTransform((~union).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return float(dist[truth].max()) * resolution, union, truth, (X, Y)

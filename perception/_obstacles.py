@@ -16,10 +16,17 @@ sides, projected onto the shelf plane), in four steps:
    points well inside the top face, :data:`FILL_MARGIN`, are top points in at least
    :data:`PRISM_FILL`) at least :data:`LOW_OBJECT` tall shows its whole footprint as its top
    and gets no extension. Any other object is extended on its far half along ``d`` by
-   ``max(r_d (1 - sin alpha), min(BACK_PRIOR r_d, h_top / tan alpha))``, ``r_d`` its hull's
-   half extent along ``d``: the first term is exact for a sphere (the band a round body
-   hides behind its silhouette), the second is a stated prior that a low object (a cup, a
+   ``max(r_d (1 - sin alpha), min(BACK_PRIOR r_d, shadow))``, ``r_d`` its hull's half
+   extent along ``d``: the first term is exact for a sphere (the band a round body hides
+   behind its silhouette), the second is a stated prior that a low rounded object (a cup, a
    toy) may hide a protrusion (a handle) up to half its seen size, never beyond its shadow.
+   The shadow is how far the camera rays grazing the object reach beyond it on the shelf:
+   each observed point at height ``h`` hides the shelf up to ``D h / (cam_h - h)`` behind it
+   (``D`` its horizontal distance from the camera), and the farthest of these ground points
+   bounds what the object can hide of itself (at most ``h_top / tan alpha`` for a box, less
+   for a body highest at its middle). Measured on ``benchmarks/bench_real_objects.py`` (24
+   mesh scenes), against the box bound ``h_top / tan alpha`` alone: area overhead median
+   1.70 -> 1.64, containment the same.
 3. **Sampling bound.** The true outline lies at most one pixel footprint beyond the
    outermost observed point: the hull is grown by ``delta = rho / (f sin alpha)`` (range
    ``rho`` to the object, focal length ``f``: the footprint of a pixel along ``d``, the
@@ -33,8 +40,9 @@ sides, projected onto the shelf plane), in four steps:
    candidate unless its quality is flagged). Where one superellipse is a poor model (its
    area exceeds :data:`SPLIT_RATIO` times the grown observed area, e.g. a mug with its
    handle, an L-shaped blob), the points are split in two by the line, across one of the
-   principal axes, that gives the smallest total area, while that saves at least
-   :data:`SPLIT_GAIN`; each part is an obstacle (two levels: at most :data:`MAX_PARTS`).
+   principal axes, that gives the smallest total area, while the two parts together take
+   at most :data:`SPLIT_GAIN` of the one superellipse's area; each part is an obstacle (two
+   levels: at most :data:`MAX_PARTS`).
 
 A segment whose top-face fit failed or is flagged (``shape_mismatch``, ``rms``,
 ``not_converged``, or no fit at all) is not passed on as that fit: its obstacles come from the
@@ -320,5 +328,24 @@ def obstacle_geometry(uv, heights, cam_uv, cam_h, f, h_top, band):
         t = (hull_all - c) @ d
         r_d = 0.5 * float(t.max() - t.min())
         shadow = float(h_top) / max(tan_a, 1e-9)
+        # The object's own shadow, from its observed points: no farther than its top seen
+        # from its centre (a box), often much less (a rounded body, highest at its middle).
+        t_far = float(t.max()) + float(c @ d)
+        shadow = min(shadow, _shadow_reach(uv, heights, cam_uv, cam_h, d, t_far))
         ext = max(r_d * (1.0 - sin_a), min(BACK_PRIOR * r_d, shadow))
     return d, ext, delta
+
+
+def _shadow_reach(uv, heights, cam_uv, cam_h, d, t_far):
+    """How far beyond ``t_far`` (along ``d``) the object's own shadow reaches on the shelf.
+
+    Each observed point hides the shelf along its camera ray down to where the ray meets the
+    shelf: ``D h / (cam_h - h)`` beyond it (``D`` its horizontal distance from the camera).
+    The farthest of these ground points, along ``d``, bounds what the object can hide of
+    itself; its highest point need not stand at its far edge (a rounded body).
+    """
+    rel = uv - cam_uv
+    dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    run = dist * heights / np.maximum(cam_h - heights, 1e-9)
+    far = rel @ d + run * (rel @ d) / np.maximum(dist, 1e-12)
+    return float(far.max() + cam_uv @ d - t_far)

@@ -18,16 +18,32 @@ that had to extrapolate over a hidden side is flagged (``coverage``), not passed
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
+import cv2
 import numpy as np
 
-from perception._edges import top_edge_points
+from perception._edges import (
+    even_subsample,
+    face_median,
+    face_pixels,
+    pixel_boxes,
+    top_edge_points,
+)
+from perception._enclose import enclose
 from perception._fit import canonical_params, fit_superellipses
-from perception._heightmap import _build_heightmap_cells, percentile_linear
+from perception._heightmap import (
+    _build_heightmap_cells,
+    cell_labels,
+    median_spacing,
+    percentile_linear,
+)
+from perception._obstacles import _BAD_FIT, OCCLUDED_PRIOR, object_obstacles, obstacle_geometry
 from perception._plane import _fit_shelf_plane
-from perception._points import depth_to_points, organized_outlier_mask, validate_inputs
+from perception._points import depth_to_points, object_points, scatter, validate_inputs
 from perception._quality import _boundaries, _quality
 from perception._segment import ATTACH_REACH, _segment_objects, _u8, attach_map
+from perception._segment_kernels import label_boxes
 from perception._types import (
     STATUS_NO_PLANE,
     STATUS_NOTHING_SEEN,
@@ -40,53 +56,7 @@ from perception._types import (
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
 
-__all__ = ["perceive", "object_points", "fit_objects"]
-
-
-def object_points(points, pixel, shape, plane, K, origin, params, heights=None):
-    """Boolean mask of the object points: above the plane and not statistical outliers.
-
-    Parameters
-    ----------
-    points : ndarray, shape (n, 3)
-    pixel : ndarray, shape (n,)
-    shape : tuple (H, W)
-    plane : PlaneModel
-    K : ndarray, shape (3, 3)
-    origin : ndarray, shape (3,)
-        Camera centre.
-    params : PerceptionParams
-    heights : ndarray, shape (n,), optional
-        ``plane.height(points)``, when already known.
-
-    Returns
-    -------
-    keep : ndarray, shape (n,), bool
-    heights : ndarray, shape (n,)
-    threshold : float
-        The height threshold used.
-    """
-    from perception._points_jit import above_in_roi
-
-    if heights is None:
-        heights = plane.height(points)
-    thr = max(params.min_height, params.height_sigmas * plane.noise_sigma)
-    (x0, y0), (x1, y1) = ((0.0, 0.0), (0.0, 0.0)) if params.roi is None else params.roi
-    above = above_in_roi(
-        np.ascontiguousarray(points, float),
-        heights,
-        float(thr),
-        float(params.max_height),
-        float(x0),
-        float(y0),
-        float(x1),
-        float(y1),
-        params.roi is not None,
-    )
-    keep = organized_outlier_mask(
-        points, pixel, shape, above, K, origin, params.outlier_neighbors, params.outlier_std_ratio
-    )
-    return keep, heights, thr
+__all__ = ["perceive", "fit_objects"]
 
 
 def _canonical_world(sq_plane, plane):
@@ -103,8 +73,6 @@ def _top_face(reg, crop, hm, hfill, params, noise, known=None):
     top band, ``(box, h_top, face_labels, stats)`` on the segment's box (see
     :func:`perception._segment._split_top_faces`), used instead of repeating it.
     """
-    import cv2
-
     band = max(params.top_band, 6.0 * noise)
     if known is None:
         hts = hfill[crop]
@@ -143,8 +111,6 @@ def _clean_member(high):
 
     ``high``: the candidate pixels, 0/1 ``uint8``; returns a boolean mask.
     """
-    import cv2
-
     k = np.ones((3, 3), np.uint8)
     m = cv2.morphologyEx(high, cv2.MORPH_OPEN, k)
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -153,16 +119,6 @@ def _clean_member(high):
     filled = np.zeros_like(m)
     cv2.drawContours(filled, [max(contours, key=cv2.contourArea)], -1, 1, thickness=-1)
     return filled.view(bool)
-
-
-def _even_subsample(uv, weights, n_max):
-    """At most ``n_max`` points, evenly spread in angle about the centroid (the reference of
-    the compiled :func:`perception._objects_jit.even_subsample`)."""
-    c = uv.mean(axis=0)
-    order = np.argsort(np.arctan2(uv[:, 1] - c[1], uv[:, 0] - c[0]), kind="stable")
-    if len(order) > n_max:
-        order = order[np.linspace(0, len(order), int(n_max), endpoint=False).astype(int)]
-    return uv[order], weights[order]
 
 
 def _boxes_as_slices(boxes):
@@ -218,9 +174,6 @@ def fit_objects(
         ``(label, sq, height, quality, contour_world, reliable)``; segments without a usable
         outline are left out.
     """
-    from perception._objects_jit import even_subsample, face_median, face_pixels
-    from perception._segment_jit import label_boxes
-
     n_lab = int(labels.max())
     if n_lab == 0:
         return []
@@ -304,15 +257,6 @@ def _segment_obstacles(labels, fits, uv, heights, obj_label, plane, origin, f, p
         Segment -> ``(sq, height, quality, contour, reliable)``: its top-face fit, or for a
         segment without one (or whose fit is flagged) the fallback (bounding) obstacle.
     """
-    from dataclasses import replace
-
-    from perception._obstacles import (
-        _BAD_FIT,
-        OCCLUDED_PRIOR,
-        object_obstacles,
-        obstacle_geometry,
-    )
-
     n_lab = int(labels.max())
     counts = np.bincount(obj_label, minlength=n_lab + 1)
     order = np.argsort(obj_label, kind="stable")
@@ -331,8 +275,8 @@ def _segment_obstacles(labels, fits, uv, heights, obj_label, plane, origin, f, p
         p, h = uv[idx], heights[idx]
         fit = fitted.get(k)
         h_top = fit[1] if fit is not None else float(np.percentile(h, 95))
-        d, ext, delta = obstacle_geometry(p, h, cam_uv, cam_h, f, h_top, band)
         bad = fit is None or any(r in fit[2].reason.split(";") for r in _BAD_FIT)
+        d, ext, delta = obstacle_geometry(p, h, cam_uv, cam_h, f, h_top, band)
         start = None if bad else _plane_sq(fit[0], plane)
         if fit is not None and not fit[4].all():
             # Outline points on an occlusion edge: a neighbour in front hides the object there.
@@ -351,8 +295,6 @@ def _segment_obstacles(labels, fits, uv, heights, obj_label, plane, origin, f, p
     for k, ps in zip(seg_ids, parts, strict=True):
         fit = fitted.get(k)
         if fit is None:
-            from perception._enclose import enclose
-
             pts = np.concatenate([s.sample_boundary(64) for s in ps])
             sq = enclose(pts) if len(ps) > 1 else ps[0]
             idx = order[off[k] : off[k + 1]]
@@ -380,8 +322,6 @@ def _label_boxes(flat, lab, n, width):
     (<= 0: none). Only the labelled pixels are visited: ``scipy.ndimage.find_objects`` on the
     full 640x480 label image cost 0.8 ms, for a few thousand object pixels.
     """
-    from perception._objects_jit import pixel_boxes
-
     if n == 0:
         return []
     return _boxes_as_slices(
@@ -437,9 +377,6 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
     retrieval.errors.ValidationError
         Bad input: wrong shape or dtype, negative depth, no valid pixel, bad camera matrices.
     """
-
-    from perception._heightmap_jit import cell_labels, median_spacing
-    from perception._points_jit import scatter
 
     params = PerceptionParams() if params is None else params
     if not isinstance(params, PerceptionParams):

@@ -1,7 +1,18 @@
-"""The shelf plane: Open3D RANSAC on a sub-sample, refined by least squares on all inliers."""
+"""The plane stage: the shelf plane by RANSAC on a sub-sample, refined by least squares on all
+inliers.
+
+RANSAC is our own compiled loop (Numba, cached next to this file), not Open3D's
+``segment_plane``: the trials are drawn from the caller's seeded generator, so the result
+repeats exactly (Open3D's is multi-threaded and needed a fixed trial count to repeat), and the
+first frame of a process does not pay Open3D's import (0.6 s measured, most of it its
+visualization modules).
+"""
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from perception._types import PlaneModel
@@ -21,7 +32,7 @@ def _refine(points, normal, offset, threshold):
     """Total-least-squares plane through the points within ``threshold``, to a fixed point.
 
     Iterating until the inlier set stops changing also makes the result independent of which
-    RANSAC sample won (Open3D's RANSAC is multi-threaded, so not bit-reproducible). The
+    RANSAC sample won. The
     iteration runs on an evenly strided subset of at most 10 000 points (a plane has three
     parameters; more points only cost time); one last total-least-squares step then uses all
     inliers.
@@ -37,8 +48,6 @@ def _refine(points, normal, offset, threshold):
     r : ndarray, shape (n,)
         Signed distances of all points to the returned plane (``points @ normal + offset``).
     """
-    from perception._points_jit import count_within, rows_within
-
     step = max(1, int(np.ceil(len(points) / _REFINE_POINTS)))
     sub = points[::step]
     prev = None
@@ -78,35 +87,41 @@ def _iterations_needed(inlier_ratio, confidence=_CONFIDENCE):
     return int(np.ceil(np.log1p(-confidence) / np.log1p(-p_good)))
 
 
-def _ransac(pcd, params):
-    """Open3D RANSAC with the trial count adapted, deterministically, to the inlier ratio.
+def _ransac(points, params, rng):
+    """RANSAC with the trial count adapted to the inlier ratio.
 
-    ``probability=1`` turns off Open3D's own early stop, whose moment depends on how its
-    threads interleave: with it the same points gave one of two planes from call to call.
-    Instead a short first run (``_FIRST_TRIALS``) measures the inlier ratio ``w`` of its best
-    plane, and RANSAC runs again with the standard count ``log(1 - c) / log(1 - w^3)``
-    (confidence ``c``, capped at ``params.plane_iterations``) only when the short run had
-    fewer. Both runs have a fixed trial count, so the result repeats exactly; the best plane
+    A short first run (``_FIRST_TRIALS``) measures the inlier ratio ``w`` of its best plane;
+    RANSAC continues with the standard count ``log(1 - c) / log(1 - w^3)`` (confidence ``c``,
+    capped at ``params.plane_iterations``) only when the short run had fewer. The best plane
     is refined by least squares afterwards, so a few trials lose no precision. On the shelf
     points near the height-histogram peak ``w`` is high and the first run suffices; a cloud
     where the board is a small part still gets the full count.
+
+    Returns
+    -------
+    model : ndarray, shape (4,)
+        ``(nx, ny, nz, d)`` with a unit normal: the plane ``n . p + d = 0``.
+    inliers : ndarray of int
+        Indices of the points within ``params.plane_threshold`` of it.
     """
     n_max = int(params.plane_iterations)
-    kw = dict(distance_threshold=float(params.plane_threshold), ransac_n=3, probability=1.0)
+    thr = float(params.plane_threshold)
     first = min(_FIRST_TRIALS, n_max)
-    model, inliers = pcd.segment_plane(num_iterations=first, **kw)
-    inliers = np.asarray(inliers, dtype=int)
-    need = min(_iterations_needed(inliers.size / max(len(pcd.points), 1)), n_max)
+    triples = rng.integers(0, len(points), size=(first, 3))
+    model, n_in = ransac_plane(points, triples, thr)
+    need = min(_iterations_needed(n_in / max(len(points), 1)), n_max)
     if need > first:
-        model, inliers = pcd.segment_plane(num_iterations=need, **kw)
-        inliers = np.asarray(inliers, dtype=int)
-    return model, inliers
+        more = rng.integers(0, len(points), size=(need - first, 3))
+        m2, n2 = ransac_plane(points, more, thr)
+        if n2 > n_in:
+            model = m2
+    return model, plane_inliers(points, model, thr)
 
 
 def fit_shelf_plane(points, camera_origin, params, rng=None):
     """Find the shelf as the largest admissible plane.
 
-    RANSAC (Open3D ``segment_plane``) runs on ``params.plane_samples`` random points (drawn
+    RANSAC runs on ``params.plane_samples`` random points (drawn
     near the main peak of the height histogram along ``params.up`` when given); a plane
     tilted more than ``params.max_tilt_deg`` from ``params.up`` is set aside with its inliers
     and RANSAC runs again (up to 4 planes), so a back wall in view is not taken for the shelf.
@@ -132,8 +147,6 @@ def fit_shelf_plane(points, camera_origin, params, rng=None):
 def _fit_shelf_plane(points, camera_origin, params, rng=None):
     """:func:`fit_shelf_plane`, also returning the points' heights above the plane (the
     refinement's last residuals, ``plane.height(points)`` exactly; None without a plane)."""
-    import open3d as o3d
-
     rng = np.random.default_rng(params.seed if rng is None else rng)
     n = len(points)
     if n < 50:
@@ -144,8 +157,6 @@ def _fit_shelf_plane(points, camera_origin, params, rng=None):
         # A horizontal board puts a sharp peak in the histogram of heights along ``up``; RANSAC
         # then runs on the points near the highest peak, where the inlier ratio is high (on a
         # cluttered shelf the board can be a fifth of the image, walls and sides the rest).
-        from perception._points_jit import height_peak_pool
-
         # 5 mm bins from the lowest point; the points within 2 cm of the fullest bin's centre.
         near = height_peak_pool(points @ up, 0.005, 0.02)
         if near.size >= 50:
@@ -160,14 +171,11 @@ def _fit_shelf_plane(points, camera_origin, params, rng=None):
     else:
         take = rng.integers(0, n_pool, size=n_take)
     sample = points[take if pool is None else pool[take]]
-    o3d.utility.random.seed(int(params.seed))
     remaining = np.ones(len(sample), dtype=bool)
     for _ in range(_MAX_PLANES):
         if remaining.sum() < max(50, 0.03 * len(sample)):
             return None, None
-        cand = sample[remaining]
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cand))
-        model, inliers = _ransac(pcd, params)
+        model, inliers = _ransac(np.ascontiguousarray(sample[remaining]), params, rng)
         if inliers.size < max(50, 0.03 * len(sample)):
             return None, None
         normal = np.asarray(model[:3], float)
@@ -203,3 +211,122 @@ def _fit_shelf_plane(points, camera_origin, params, rng=None):
         tilt_deg=tilt,
     )
     return plane, heights
+
+
+# -- compiled kernels ------------------------------------------------------------------------
+@numba.njit(cache=True)
+def ransac_plane(points, triples, threshold):
+    """The plane through three points with the most points within ``threshold``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3)
+    triples : ndarray, shape (trials, 3), int
+        The point indices of each trial; degenerate (collinear) triples are skipped.
+    threshold : float
+
+    Returns
+    -------
+    model : ndarray, shape (4,)
+        ``(nx, ny, nz, d)``, unit normal (zeros when every triple was degenerate).
+    n_inliers : int
+        Its count of points with ``|n . p + d| < threshold`` (the first best on ties).
+    """
+    best = np.zeros(4)
+    best_n = -1
+    n = points.shape[0]
+    for t in range(triples.shape[0]):
+        i, j, k = triples[t, 0], triples[t, 1], triples[t, 2]
+        ux, uy, uz = (
+            points[j, 0] - points[i, 0],
+            points[j, 1] - points[i, 1],
+            points[j, 2] - points[i, 2],
+        )
+        vx, vy, vz = (
+            points[k, 0] - points[i, 0],
+            points[k, 1] - points[i, 1],
+            points[k, 2] - points[i, 2],
+        )
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if not norm > 1e-12:
+            continue
+        nx, ny, nz = nx / norm, ny / norm, nz / norm
+        d = -(nx * points[i, 0] + ny * points[i, 1] + nz * points[i, 2])
+        count = 0
+        for p in range(n):
+            if abs(nx * points[p, 0] + ny * points[p, 1] + nz * points[p, 2] + d) < threshold:
+                count += 1
+        if count > best_n:
+            best_n = count
+            best[0], best[1], best[2], best[3] = nx, ny, nz, d
+    return best, max(best_n, 0)
+
+
+@numba.njit(cache=True)
+def plane_inliers(points, model, threshold):
+    """Indices of the points with ``|n . p + d| < threshold`` for ``model = (n, d)``."""
+    out = np.empty(points.shape[0], np.int64)
+    m = 0
+    for p in range(points.shape[0]):
+        r = model[0] * points[p, 0] + model[1] * points[p, 1] + model[2] * points[p, 2]
+        if abs(r + model[3]) < threshold:
+            out[m] = p
+            m += 1
+    return out[:m]
+
+
+@numba.njit(cache=True)
+def height_peak_pool(z, bin_width, half_window):
+    """Indices of the values within ``half_window`` of the centre of the fullest bin of a
+    histogram of ``z`` (bins of ``bin_width`` from ``z.min()``); empty when ``z`` spans
+    less than 1 cm. As ``np.bincount(((z - lo) / w).astype(int64))``, ``argmax`` and
+    ``flatnonzero(abs(z - z0) < half_window)``, without the temporaries."""
+    n = z.shape[0]
+    lo = np.inf
+    hi = -np.inf
+    for i in range(n):
+        lo = min(lo, z[i])
+        hi = max(hi, z[i])
+    if n == 0 or not hi - lo > 0.01:
+        return np.empty(0, np.int64)
+    counts = np.zeros(np.int64((hi - lo) / bin_width) + 1, np.int64)
+    for i in range(n):
+        counts[np.int64((z[i] - lo) / bin_width)] += 1
+    k = np.argmax(counts)
+    z0 = lo + bin_width * (k + 0.5)
+    out = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        if abs(z[i] - z0) < half_window:
+            out[m] = i
+            m += 1
+    return out[:m]
+
+
+@numba.njit(cache=True)
+def rows_within(points, r, threshold):
+    """The rows of ``points`` with ``|r| < threshold``, in order (``points[abs(r) < t]``)."""
+    n = r.shape[0]
+    m = 0
+    for i in range(n):
+        if abs(r[i]) < threshold:
+            m += 1
+    out = np.empty((m, points.shape[1]))
+    m = 0
+    for i in range(n):
+        if abs(r[i]) < threshold:
+            for k in range(points.shape[1]):
+                out[m, k] = points[i, k]
+            m += 1
+    return out
+
+
+@numba.njit(cache=True)
+def count_within(r, threshold):
+    """``np.count_nonzero(np.abs(r) < threshold)`` without the temporaries."""
+    m = 0
+    for i in range(r.shape[0]):
+        if abs(r[i]) < threshold:
+            m += 1
+    return m

@@ -1,13 +1,17 @@
-"""Input validation, depth back-projection, and outlier removal on the organized cloud.
+"""The point stage: input validation, depth back-projection, object points and outlier removal
+on the organized cloud.
 
-Back-projection is our own (compiled, :func:`perception._points_jit.backproject`), not Open3D's:
-as NumPy array operations it already measured 2.9 ms on a 640x480 frame against 6.0 ms for
-Open3D's ``PointCloud.create_from_depth_image`` (same points to 1e-8 m), and it keeps the pixel
-index of every point, which the image-space masks and the sub-pixel outline extraction need.
+The per-pixel loops are compiled (Numba, cached next to this file): one pass over the pixels
+instead of a dozen whole-image array operations and temporaries. Back-projection is our own,
+not Open3D's: as NumPy array operations it already measured 2.9 ms on a 640x480 frame against
+6.0 ms for Open3D's ``PointCloud.create_from_depth_image`` (same points to 1e-8 m), and it
+keeps the pixel index of every point, which the image-space masks and the sub-pixel outline
+extraction need.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from perception._types import minus_rows
@@ -16,7 +20,9 @@ from retrieval.errors import ValidationError
 __all__ = [
     "validate_inputs",
     "depth_to_points",
+    "object_points",
     "organized_outlier_mask",
+    "scatter",
 ]
 
 
@@ -50,8 +56,6 @@ def validate_inputs(depth, intrinsics, camera_pose):
         np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)
     ):
         raise ValidationError("depth", str(d.dtype), "expected a real-valued image (metres)")
-    from perception._points_jit import mark_missing
-
     d = np.ascontiguousarray(d.astype(np.float32, copy=True))
     # NaN compares false: ``d < 0`` finds the negative values and -inf.
     n_ok, neg = mark_missing(d)
@@ -124,8 +128,6 @@ def depth_to_points(depth, K, T):
     pixel : ndarray, shape (n,), int64
         Flat pixel index ``row * W + col`` of each point.
     """
-    from perception._points_jit import backproject
-
     xn, yn = _normalized_grid(depth.shape, K)
     T = np.asarray(T, float)
     return backproject(
@@ -138,49 +140,6 @@ def depth_to_points(depth, K, T):
 
 
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
-# Knuth's 19-comparator sorting network for 8 inputs, in parallel layers.
-_SORT8 = (
-    ((0, 2), (1, 3), (4, 6), (5, 7)),
-    ((0, 4), (1, 5), (2, 6), (3, 7)),
-    ((0, 1), (2, 3), (4, 5), (6, 7)),
-    ((2, 4), (3, 5)),
-    ((1, 4), (3, 6)),
-    ((1, 2), (3, 4), (5, 6)),
-)
-
-
-def _smallest_rows(d, m):
-    """The ``m`` smallest of 8 rows, element-wise, sorted: shape (8, n) -> (m, n).
-
-    A sorting network of element-wise min/max over whole rows: a few vector operations,
-    where ``np.partition(axis=0)`` on short columns pays a per-column cost (5x slower here).
-    """
-    rows = list(d)
-    for layer in _SORT8:
-        for i, j in layer:
-            lo = np.minimum(rows[i], rows[j])
-            rows[j] = np.maximum(rows[i], rows[j])
-            rows[i] = lo
-    return np.stack(rows[:m])
-
-
-def _neighbour_means_numpy(p, flat, n_cells, offsets, m):
-    """:func:`perception._points_jit.neighbour_means` in array operations (its reference)."""
-    nb = flat[None, :] + offsets[:, None]
-    d2 = np.zeros(nb.shape, np.float32)
-    grid = np.empty(n_cells, np.float32)
-    for k in range(3):
-        grid.fill(np.nan)
-        grid[flat] = p[:, k]
-        dk = grid.take(nb) - p[:, k]
-        d2 += dk * dk
-    d2[np.isnan(d2)] = np.inf
-    near = np.sqrt(_smallest_rows(d2, m))
-    finite_nb = np.isfinite(near)
-    n_finite = finite_nb.sum(axis=0)
-    near = np.where(finite_nb, near, 0.0).sum(axis=0) / np.maximum(n_finite, 1)
-    near[n_finite < 2] = np.inf
-    return near
 
 
 def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=4, std_ratio=3.0):
@@ -228,10 +187,7 @@ def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=
     flat = (rows - r0 + 1) * gw + (cols - c0 + 1)
     p = minus_rows(points.take(idx, axis=0), origin).astype(np.float32)
     m = max(1, min(int(n_neighbors), 8))
-    # Isolated pixels (no or one selected neighbour) get inf. Compiled: one pass over the
-    # points; :func:`_neighbour_means_numpy` is the same in array operations.
-    from perception._points_jit import neighbour_means
-
+    # Isolated pixels (no or one selected neighbour) get inf.
     offsets = np.array([dr * gw + dc for dr, dc in _NEIGHBOURS], np.int64)
     near = neighbour_means(p, flat.astype(np.int64), int(gh * gw), offsets, m)
     footprint = np.sqrt(np.einsum("nc,nc->n", p, p)) / (0.5 * (K[0, 0] + K[1, 1]))
@@ -243,3 +199,215 @@ def organized_outlier_mask(points, pixel, shape, select, K, origin, n_neighbors=
     mu, sd = sf.mean(), sf.std()
     keep[idx[~finite | (score > mu + std_ratio * sd)]] = False
     return keep
+
+
+def object_points(points, pixel, shape, plane, K, origin, params, heights=None):
+    """Boolean mask of the object points: above the plane and not statistical outliers.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3)
+    pixel : ndarray, shape (n,)
+    shape : tuple (H, W)
+    plane : PlaneModel
+    K : ndarray, shape (3, 3)
+    origin : ndarray, shape (3,)
+        Camera centre.
+    params : PerceptionParams
+    heights : ndarray, shape (n,), optional
+        ``plane.height(points)``, when already known.
+
+    Returns
+    -------
+    keep : ndarray, shape (n,), bool
+    heights : ndarray, shape (n,)
+    threshold : float
+        The height threshold used.
+    """
+    if heights is None:
+        heights = plane.height(points)
+    thr = max(params.min_height, params.height_sigmas * plane.noise_sigma)
+    (x0, y0), (x1, y1) = ((0.0, 0.0), (0.0, 0.0)) if params.roi is None else params.roi
+    above = above_in_roi(
+        np.ascontiguousarray(points, float),
+        heights,
+        float(thr),
+        float(params.max_height),
+        float(x0),
+        float(y0),
+        float(x1),
+        float(y1),
+        params.roi is not None,
+    )
+    keep = organized_outlier_mask(
+        points, pixel, shape, above, K, origin, params.outlier_neighbors, params.outlier_std_ratio
+    )
+    return keep, heights, thr
+
+
+# -- compiled kernels ------------------------------------------------------------------------
+@numba.njit(cache=True)
+def backproject(depth, xn, yn, R, t):
+    """World points and flat pixel indices of the finite pixels of ``depth`` (row-major).
+
+    Parameters
+    ----------
+    depth : ndarray, shape (H, W), float32
+    xn, yn : ndarray, shape (H * W,)
+        Normalized image coordinates of every pixel.
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,)
+
+    Returns
+    -------
+    points : ndarray, shape (n, 3)
+    pixel : ndarray, shape (n,), int64
+    """
+    flat = depth.ravel()
+    n = 0
+    for f in range(flat.shape[0]):
+        if np.isfinite(flat[f]):
+            n += 1
+    points = np.empty((n, 3))
+    pixel = np.empty(n, np.int64)
+    j = 0
+    for f in range(flat.shape[0]):
+        v = flat[f]
+        if np.isfinite(v):
+            z = np.float64(v)
+            x, y = xn[f], yn[f]
+            for i in range(3):
+                points[j, i] = z * (R[i, 0] * x + R[i, 1] * y + R[i, 2]) + t[i]
+            pixel[j] = f
+            j += 1
+    return points, pixel
+
+
+@numba.njit(cache=True)
+def neighbour_means(p, flat, n_cells, offsets, m):
+    """Mean distance of each point to its ``m`` nearest selected 8-neighbours.
+
+    Parameters
+    ----------
+    p : ndarray, shape (n, 3), float32
+        Points (relative to the camera).
+    flat : ndarray, shape (n,), int64
+        Each point's cell in a padded grid of ``n_cells`` cells (neighbours never fall off).
+    offsets : ndarray, shape (8,), int64
+        Flat offsets of the 8 neighbours in that grid.
+    m : int
+        Neighbours averaged (1..8).
+
+    Returns
+    -------
+    near : ndarray, shape (n,)
+        ``inf`` for points with fewer than two selected neighbours.
+    """
+    n = p.shape[0]
+    where = np.full(n_cells, -1, np.int32)
+    for i in range(n):
+        where[flat[i]] = i
+    near = np.empty(n)
+    d = np.empty(8, np.float32)
+    inf32 = np.float32(np.inf)
+    for i in range(n):
+        for q in range(8):
+            j = where[flat[i] + offsets[q]]
+            if j < 0:
+                d[q] = inf32
+                continue
+            s = np.float32(0.0)
+            for k in range(3):
+                dk = p[j, k] - p[i, k]
+                s += dk * dk
+            d[q] = s
+        _sort8(d)
+        total = np.float32(0.0)
+        count = 0
+        for q in range(m):
+            v = np.sqrt(d[q])
+            if np.isfinite(v):
+                total += v
+                count += 1
+        near[i] = np.float64(total) / np.float64(max(count, 1)) if count >= 2 else np.inf
+    return near
+
+
+@numba.njit(cache=True, inline="always")
+def _cx(a, b):
+    return min(a, b), max(a, b)
+
+
+@numba.njit(cache=True, inline="always")
+def _sort8(d):
+    """Sort 8 values in place with Knuth's 19-comparator sorting network: branch-free,
+    2.6x faster here than an insertion sort, whose branches on noisy distances
+    mispredict."""
+    d0, d1, d2, d3, d4, d5, d6, d7 = d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7]
+    d0, d2 = _cx(d0, d2)
+    d1, d3 = _cx(d1, d3)
+    d4, d6 = _cx(d4, d6)
+    d5, d7 = _cx(d5, d7)
+    d0, d4 = _cx(d0, d4)
+    d1, d5 = _cx(d1, d5)
+    d2, d6 = _cx(d2, d6)
+    d3, d7 = _cx(d3, d7)
+    d0, d1 = _cx(d0, d1)
+    d2, d3 = _cx(d2, d3)
+    d4, d5 = _cx(d4, d5)
+    d6, d7 = _cx(d6, d7)
+    d2, d4 = _cx(d2, d4)
+    d3, d5 = _cx(d3, d5)
+    d1, d4 = _cx(d1, d4)
+    d3, d6 = _cx(d3, d6)
+    d1, d2 = _cx(d1, d2)
+    d3, d4 = _cx(d3, d4)
+    d5, d6 = _cx(d5, d6)
+    d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7] = d0, d1, d2, d3, d4, d5, d6, d7
+
+
+@numba.njit(cache=True)
+def above_in_roi(points, heights, lo, hi, x0, y0, x1, y1, use_roi):
+    """``lo < heights < hi``, and with ``use_roi`` ``x0 <= x <= x1`` and ``y0 <= y <= y1``
+    of the points: the object-point selection in one pass instead of nine."""
+    n = heights.shape[0]
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        h = heights[i]
+        if not (h > lo and h < hi):
+            continue
+        if use_roi:
+            x, y = points[i, 0], points[i, 1]
+            if not (x >= x0 and x <= x1 and y >= y0 and y <= y1):
+                continue
+        out[i] = True
+    return out
+
+
+@numba.njit(cache=True)
+def mark_missing(d):
+    """Set the missing pixels of a float32 depth image (NaN, 0, +inf) to NaN, in place.
+
+    Returns the number of valid pixels (``0 < d < inf``) and the smallest negative value
+    (``d < 0``, -inf included; 0.0 when there is none), in one pass instead of six.
+    """
+    flat = d.ravel()
+    n_ok = 0
+    neg = np.float32(0.0)
+    for i in range(flat.shape[0]):
+        v = flat[i]
+        if v < 0:
+            neg = min(neg, v)
+        elif v > 0 and v < np.inf:
+            n_ok += 1
+            continue
+        flat[i] = np.nan
+    return n_ok, neg
+
+
+@numba.njit(cache=True)
+def scatter(out, idx, values):
+    """``out[idx] = values`` (a scalar or one value per index), in place: NumPy's fancy
+    assignment took twice as long on the 300k pixels of a frame."""
+    for i in range(idx.shape[0]):
+        out[idx[i]] = values[i] if values.ndim else values[()]

@@ -34,8 +34,10 @@ obstacle.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
+from perception import _segment_kernels as _k
 from perception._heightmap import percentile_linear
 
 __all__ = ["segment_heightmap", "merge_fragments", "attach_map"]
@@ -58,8 +60,6 @@ def _disk(r):
     r = max(int(r), 1)
     disk = _DISKS.get(r)
     if disk is None:
-        import cv2
-
         disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
         disk.setflags(write=False)
         _DISKS[r] = disk
@@ -82,13 +82,11 @@ def _member_lut(ids, n):
 def _ladder(dt, min_peak):
     """The crop of ``dt`` that reaches ``min_peak`` (a pair of slices) and the descending
     geometric ladder of levels from its top down to ``min_peak``; None if nothing reaches it."""
-    from perception._tree_jit import reach_box
-
     if dt.size == 0:
         return None
     # The distance transform is float32 (a float64 field would compare in float64).
     dt = np.ascontiguousarray(dt)
-    top, r0, r1, c0, c1 = reach_box(dt, dt.dtype.type(min_peak))
+    top, r0, r1, c0, c1 = _k.reach_box(dt, dt.dtype.type(min_peak))
     if top < min_peak or r1 <= r0:
         return None
     crop = (slice(r0, r1), slice(c0, c1))
@@ -108,100 +106,18 @@ def _split_markers(dt, ratio, min_peak):
     above ``t / ratio`` are distinct objects: each is frozen as a marker. Components whose
     peaks are close to the meeting level (ridge wiggles, rounded corners) are absorbed.
 
-    The tree is grown by a compiled union-find (:mod:`perception._tree_jit`);
-    :func:`_split_markers_levels` is the same analysis with one OpenCV labelling per level,
-    kept as its reference (about 3x slower on recorded shelf frames).
+    The tree is grown by a compiled union-find (:func:`perception._segment_kernels.tree_markers`).
 
     Returns
     -------
     markers : ndarray, shape dt.shape, int32
         0 unmarked, 1..M markers.
     """
-    from perception._tree_jit import tree_markers
-
     full = np.zeros(dt.shape, np.int32)
     ladder = _ladder(dt, min_peak)
     if ladder is not None:
         crop, levels = ladder
-        full[crop] = tree_markers(dt[crop], levels, ratio)
-    return full
-
-
-def _split_markers_levels(dt, ratio, min_peak):
-    """:func:`_split_markers` level by level: one connected-components labelling of
-    ``{dt >= t}`` per level of the ladder."""
-    import cv2
-
-    full = np.zeros(dt.shape, np.int32)
-    ladder = _ladder(dt, min_peak)
-    if ladder is None:
-        return full
-    crop, levels = ladder
-    dt = np.ascontiguousarray(dt[crop])
-    markers = full[crop]  # a view: writes land in ``full``
-    # The cells that reach the lowest level, grouped by the first level they reach: the cells
-    # of level i are then a prefix and its ring (the cells new at level i) a slice, so each
-    # level costs one connected-components call plus work on its ring and components only.
-    cells = np.flatnonzero(dt.ravel() >= min_peak)
-    vals = dt.ravel()[cells].astype(np.float64)  # same dtype as peaks: ufunc.at fast path
-    first_level = np.searchsorted(-levels, -vals, side="left")  # smallest i: val >= levels[i]
-    # Few levels: a stable sort of 16-bit keys is a radix sort.
-    order = np.argsort(first_level.astype(np.uint16), kind="stable")
-    cells, vals = cells[order], vals[order]
-    ends = np.cumsum(np.bincount(first_level, minlength=levels.size))
-    flat_markers = markers.ravel()
-    prev_labr, prev = None, {}
-    prev_rep = np.zeros(0, np.int64)  # one cell of each previous component (index = label)
-    k_prev = 0
-    n_mark = 0
-    for t, k_t in zip(levels, ends.tolist(), strict=True):
-        n, lab_img = cv2.connectedComponents(_u8(dt >= t), connectivity=8)
-        labr = lab_img.ravel()
-        ring_cells, ring_vals = cells[k_prev:k_t], vals[k_prev:k_t]
-        ring_lab = labr[ring_cells]
-        # Only components born at this level need their peak: all their cells are in the ring.
-        peaks = np.zeros(n)
-        np.maximum.at(peaks, ring_lab, ring_vals)
-        # Every component holds a previous one or was born in the ring: one cell of each
-        # (any, whichever write lands) comes from those two small sets.
-        rep = np.zeros(n, np.int64)
-        rep[ring_lab] = ring_cells
-        children = {}
-        if prev:
-            ids = np.arange(1, len(prev_rep))
-            parents = labr[prev_rep[1:]]
-            rep[parents] = prev_rep[1:]
-            for cid, par in zip(ids.tolist(), parents.tolist(), strict=True):
-                children.setdefault(par, []).append(cid)
-        cur = {}
-        for k in range(1, n):
-            kids = children.get(k, [])
-            if not kids:
-                cur[k] = (float(peaks[k]), False)
-                continue
-            strong = [c for c in kids if t < ratio * prev[c][0]]
-            split = any(prev[c][1] for c in kids)
-            if len(strong) + sum(prev[c][1] for c in kids if c not in strong) >= 2:
-                prev_cells = cells[:k_prev]
-                prev_lab = prev_labr[prev_cells]
-                for c in strong:
-                    if not prev[c][1]:
-                        n_mark += 1
-                        flat_markers[prev_cells[prev_lab == c]] = n_mark
-                split = True
-            cur[k] = (max(prev[c][0] for c in kids), split)
-        prev_labr, prev, prev_rep, k_prev = labr, cur, rep, k_t
-    # Components of the lowest level never split: one marker each, on their unmarked cells.
-    new_id = np.zeros(len(prev_rep), np.int32)
-    for k, (_pk, split) in prev.items():
-        if not split:
-            n_mark += 1
-            new_id[k] = n_mark
-    last = cells[:k_prev]
-    ids = new_id[prev_labr[last]]
-    fill = (ids > 0) & (flat_markers[last] == 0)
-    flat_markers[last[fill]] = ids[fill]
-    markers[:] = flat_markers.reshape(markers.shape)
+        full[crop] = _k.tree_markers(dt[crop], levels, ratio)
     return full
 
 
@@ -223,18 +139,16 @@ def _split_top_faces(regions, hfill, valid, min_cells, band):
     sizes : ndarray or None
         Cell count per label of the returned map (None when something was split).
     """
-    import cv2
-    from scipy.ndimage import find_objects
-
     out = None  # copied on the first split
     faces = {}
     n_reg = int(regions.max())
     next_id = n_reg + 1
-    sizes = np.bincount(regions.ravel(), minlength=n_reg + 1)
-    for k, box in enumerate(find_objects(regions, max_label=n_reg), start=1):
-        if box is None or sizes[k] < 2 * min_cells:
+    sizes, boxes = _k.label_boxes(np.ascontiguousarray(regions), n_reg)
+    for k in range(1, len(sizes)):
+        r0, r1, c0, c1 = boxes[k].tolist()
+        if r1 == 0 or sizes[k] < 2 * min_cells:
             continue
-        (r0, r1), (c0, c1) = (box[0].start, box[0].stop), (box[1].start, box[1].stop)
+        box = (slice(r0, r1), slice(c0, c1))
         reg = regions[r0:r1, c0:c1] == k
         h = hfill[r0:r1, c0:c1]
         known = reg & valid[r0:r1, c0:c1]
@@ -345,8 +259,6 @@ def merge_fragments(labels, hfill, jump_thr, faces=None, resolution=0.001):
     ok = (count >= MERGE_MIN_BORDER) & (median <= jump_thr)
     if not ok.any():
         return labels, faces, 0
-    import cv2
-
     # Hull of each segment's cells (rows, cols as float32 points), for the extent test.
     rc = np.argwhere(labels > 0)
     lab = labels[rc[:, 0], rc[:, 1]]
@@ -401,11 +313,9 @@ def merge_fragments(labels, hfill, jump_thr, faces=None, resolution=0.001):
 def attach_map(labels, reach_cells):
     """Labels grown into the background by up to ``reach_cells`` (nearest segment), float32.
 
-    The map perceive looks object points up in (:func:`perception._heightmap_jit.cell_labels`):
+    The map perceive looks object points up in (:func:`perception._heightmap.cell_labels`):
     points within the reach of a segment belong to it.
     """
-    import cv2
-
     inside = labels > 0
     if not inside.any():
         return labels.astype(np.float32)
@@ -422,19 +332,12 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     (final segment -> ``(box, h_top, face_labels, stats)``, see :func:`_split_top_faces`).
 
     Between the OpenCV filters, the steps run as compiled kernels
-    (:mod:`perception._segment_jit`, :mod:`perception._labels_jit`): the hole and blob
-    labellings by runs, the jump cut
+    (:mod:`perception._segment_kernels`): the hole and blob labellings by runs, the jump cut
     with its components, the nearest-region fill by the chamfer passes of
-    ``cv2.distanceTransformWithLabels`` and the top-face analysis; the outputs are those of
-    :func:`_segment_faces_opencv`, cell for cell.
+    ``cv2.distanceTransformWithLabels`` and the top-face analysis.
     """
-    import cv2
-
-    from perception import _labels_jit as lj
-    from perception import _segment_jit as kj
-
     res = hm.resolution
-    valid, h0 = kj.heights_in(np.ascontiguousarray(hm.height))
+    valid, h0 = _k.heights_in(np.ascontiguousarray(hm.height))
     r_close = int(min(max(np.ceil(spacing_cells), 1), 6))  # np.clip, without its overhead
     kc = _disk(r_close)
     mask = cv2.morphologyEx(_u8(valid), cv2.MORPH_CLOSE, kc)
@@ -443,25 +346,26 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
     # left open they ring themselves with false height jumps. Holes as large as a blob can
     # be real gaps enclosed by several objects and stay.
     min_cells = params.min_blob_area / res**2
-    lj.fill_small_holes(mask, min_cells)
+    _k.fill_small_holes(mask, min_cells)
     # Heights for the filled holes, grown in from their rims (a hole of the allowed area is at
     # most 7 cells deep at 1 mm); a 0 there would read as a deep pit ringed by height jumps.
-    hfill = kj.hole_heights(valid, h0, cv2.morphologyEx(h0, cv2.MORPH_CLOSE, kc), mask)
-    n_dropped, n_left = lj.drop_small_blobs(mask, min_cells)
+    hfill = _k.hole_heights(valid, h0, cv2.morphologyEx(h0, cv2.MORPH_CLOSE, kc), mask)
+    n_dropped, n_left = _k.drop_small_blobs(mask, min_cells)
     if not n_left:
         return np.zeros(mask.shape, np.int32), hfill, n_dropped, {}
-    # Height jumps: local max - local min within the blob, away from the rim, in components
-    # of 4+ cells (see _segment_faces_opencv). A 5x5 median first: single noisy cells must
-    # not cut holes into a flat top.
+    # Height jumps: local max - local min within the blob (a 5x5 median first: single noisy
+    # cells must not cut holes into a flat top). The median leaves about a quarter of the
+    # per-cell noise (measured: 99.9 % of the 3x3 ranges on flat tops below 3.6 mm at
+    # sigma = 2 mm), so 2.5 sigma still clears it; 6 sigma (12 mm) merged touching objects
+    # with an 8.8 mm step. Steps between touching objects lie inside the blob and run in
+    # lines; the ring of side points along a blob's rim and lone noisy cells are neither, and
+    # would only thin the blob (making false necks): jumps are kept away from the rim and in
+    # components of 4+ cells.
     hmed = cv2.medianBlur(hfill, 5)
     inside = mask.view(bool)
     jump_thr = max(params.height_jump, _JUMP_SIGMAS * noise_sigma)
-    if mask.size - n_left < 4:
-        # Fewer than 4 background cells: the reference's jump filter then drops its first
-        # kept component instead of the background (``[1:]``); keep that, from the reference.
-        return _segment_faces_opencv(hm, params, spacing_cells, noise_sigma)
     rim = cv2.erode(mask, _disk(2))
-    core, _n_jump = kj.jump_core_fused(hmed, mask, np.float32(jump_thr), rim, 4)
+    core, _n_jump = _k.jump_core_fused(hmed, mask, np.float32(jump_thr), rim, 4)
     dt = cv2.distanceTransform(core, cv2.DIST_L2, 5)
     markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
     n_mark = int(markers.max())
@@ -472,7 +376,7 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
         # OpenCV's watershed floods by the colour difference between neighbours: on the height
         # map that puts borders on height steps, and on a flat top it is a geodesic split.
         hmax_all = max(float(hfill.max()), 1e-6)
-        img, wm = kj.watershed_inputs(hfill, hmax_all, markers, inside, n_mark + 1)
+        img, wm = _k.watershed_inputs(hfill, hmax_all, markers, inside, n_mark + 1)
         lab = cv2.watershed(img, wm)
     # Every remaining blob cell (jumps, watershed lines, thin parts) takes the nearest region.
     regions = _nearest_regions(lab, n_mark, inside)
@@ -480,39 +384,31 @@ def _segment_faces(hm, params, spacing_cells=1.0, noise_sigma=0.0):
         regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
     )
     lut, n_small, faces = _relabelling(regions, faces, all_counts, min_cells)
-    return kj.relabel(regions, lut), hfill, n_dropped + n_small, faces
+    return _k.relabel(regions, lut), hfill, n_dropped + n_small, faces
 
 
 _REACH = 4  # cells: the free cells' neighbourhood the nearest-region fill looks at first
 
 
 def _nearest_regions(lab, n_mark, inside):
-    """Regions grown over the free blob cells: :func:`perception._labels_jit.nearest_regions`
+    """Regions grown over the free blob cells: :func:`perception._segment_kernels.nearest_regions`
     (OpenCV's nearest-zero labelling), on the free cells' neighbourhood when that is provably
-    enough (:func:`perception._labels_jit.nearest_regions_near`), else on the whole map."""
-    import cv2
-
-    from perception import _labels_jit as lj
-    from perception import _segment_jit as kj
-
-    free, n_free, any_region, regions, free_idx = kj.free_cells(lab, n_mark, inside)
+    enough (:func:`perception._segment_kernels.nearest_regions_near`), else on the whole map."""
+    free, n_free, any_region, regions, free_idx = _k.free_cells(lab, n_mark, inside)
     if not (n_free and any_region):
         return regions
     side = 2 * _REACH + 1
     near_free = cv2.dilate(free, np.ones((side, side), np.uint8))
-    if lj.nearest_regions_near(lab, n_mark, regions, free_idx, near_free, _REACH):
+    if _k.nearest_regions_near(lab, n_mark, regions, free_idx, near_free, _REACH):
         return regions
-    return lj.nearest_regions(lab, n_mark, inside)
+    return _k.nearest_regions(lab, n_mark, inside)
 
 
 def _top_faces_fast(regions, hfill, valid, min_cells, band):
-    """:func:`_split_top_faces` by the compiled :func:`perception._labels_jit.top_faces`;
+    """:func:`_split_top_faces` by the compiled :func:`perception._segment_kernels.top_faces`;
     when a segment splits, :func:`_split_top_faces` itself."""
-    from perception import _labels_jit as lj
-    from perception import _segment_jit as kj
-
-    sizes, boxes = kj.label_boxes(regions, int(regions.max()))
-    status, h_top, lab_buf, lab_off, stats_buf, st_off = lj.top_faces(
+    sizes, boxes = _k.label_boxes(regions, int(regions.max()))
+    status, h_top, lab_buf, lab_off, stats_buf, st_off = _k.top_faces(
         regions, hfill, valid, sizes, boxes, float(min_cells), float(band)
     )
     if (status == 2).any():
@@ -543,96 +439,3 @@ def _relabelling(regions, faces, all_counts, min_cells):
     lut[keep] = np.arange(1, keep.size + 1, dtype=np.int32)
     faces = {int(lut[k]): f for k, f in faces.items() if lut[k] > 0}
     return lut, int(np.sum(counts < min_cells)), faces
-
-
-def _segment_faces_opencv(hm, params, spacing_cells=1.0, noise_sigma=0.0):
-    """:func:`_segment_faces` step by step with OpenCV calls and array expressions: the
-    reference of its fused kernels (1.6-1.8x slower on recorded shelf frames)."""
-    import cv2
-
-    res = hm.resolution
-    valid = np.isfinite(hm.height)
-    h0 = np.where(valid, hm.height, np.float32(0.0)).astype(np.float32, copy=False)
-    r_close = int(np.clip(np.ceil(spacing_cells), 1, 6))
-    kc = _disk(r_close)
-    mask = cv2.morphologyEx(_u8(valid), cv2.MORPH_CLOSE, kc)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _disk(1))
-    # Small holes inside a blob are missing data (noise, removed outliers), not free space:
-    # left open they ring themselves with false height jumps. Holes as large as a blob can
-    # be real gaps enclosed by several objects and stay.
-    inv = _u8(mask == 0)
-    n_h, hl, hs, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
-    small_holes = np.flatnonzero(hs[:, cv2.CC_STAT_AREA] < params.min_blob_area / res**2)
-    border = np.unique(np.concatenate([hl[0], hl[-1], hl[:, 0], hl[:, -1]]))
-    small_holes = small_holes[~np.isin(small_holes, border)]
-    if small_holes.size:
-        mask[_member_lut(small_holes, n_h)[hl]] = 1
-    hfill = np.where(valid, h0, cv2.morphologyEx(h0, cv2.MORPH_CLOSE, kc))
-    hfill *= mask.view(bool)
-    # Heights for the filled holes, grown in from their rims (a hole of the allowed area is at
-    # most 7 cells deep at 1 mm); a 0 there would read as a deep pit ringed by height jumps.
-    need = (mask > 0) & (hfill <= 0)
-    for _ in range(8):
-        if not need.any():
-            break
-        grown = cv2.dilate(hfill, np.ones((3, 3), np.uint8))
-        hfill = np.where(need, grown, hfill)
-        need &= hfill <= 0
-    min_cells = params.min_blob_area / res**2
-    n_blob, blob, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < min_cells) + 1
-    n_dropped = int(small.size)
-    if small.size:
-        mask[_member_lut(small, n_blob)[blob]] = 0
-    if not mask.any():
-        return np.zeros(mask.shape, np.int32), hfill, n_dropped, {}
-    from perception import _segment_jit as kj
-
-    # Height jumps: local max - local min within the blob (outside cells excluded from both).
-    big = np.float32(1e6)
-    # A 5x5 median first: single noisy cells must not cut holes into a flat top.
-    hmed = cv2.medianBlur(hfill, 5)
-    inside = mask.view(bool)
-    hi_in, lo_in = kj.range_inputs(inside, hmed, big)
-    hmax = cv2.dilate(hi_in, _disk(1))
-    hmin = cv2.erode(lo_in, _disk(1))
-    # The 5x5 median leaves about a quarter of the per-cell noise (measured: 99.9 % of the
-    # 3x3 ranges on flat tops below 3.6 mm at sigma = 2 mm), so 2.5 sigma still clears it;
-    # 6 sigma (12 mm) merged touching objects with an 8.8 mm step.
-    jump_thr = max(params.height_jump, _JUMP_SIGMAS * noise_sigma)
-    # Steps between touching objects lie inside the blob and run in lines; the ring of side
-    # points along a blob's rim and lone noisy cells are neither, and would only thin the
-    # blob (making false necks): keep jumps away from the rim and in components of 4+ cells.
-    # (The range is float32, compared with the threshold in float32.)
-    jump = kj.jump_cells(hmax, hmin, np.float32(jump_thr), cv2.erode(mask, _disk(2)))
-    n_j, jl, js, _ = cv2.connectedComponentsWithStats(jump, connectivity=8)
-    keep_j = _member_lut(np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:], n_j)
-    core = kj.jump_core(jump.view(bool), inside, jl, keep_j)
-    dt = cv2.distanceTransform(core, cv2.DIST_L2, 5)
-    markers = _split_markers(dt, params.split_ratio, params.min_core_radius / res)
-    n_mark = int(markers.max())
-    if n_mark == 0:
-        comp = cv2.connectedComponents(core, connectivity=8)[1]
-        # Every component is a region: the same split with all labels kept.
-        regions, free, n_free, any_region = kj.split_regions(comp, int(comp.max()), inside)
-    else:
-        # OpenCV's watershed floods by the colour difference between neighbours: on the height
-        # map that puts borders on height steps, and on a flat top it is a geodesic split.
-        hmax_all = max(float(hfill.max()), 1e-6)
-        img, wm = kj.watershed_inputs(hfill, hmax_all, markers, inside, n_mark + 1)
-        lab = cv2.watershed(img, wm)
-        regions, free, n_free, any_region = kj.split_regions(lab, n_mark, inside)
-    # Give every remaining blob cell (jumps, watershed lines, thin parts) the nearest region.
-    if n_free and any_region:
-        _, near = cv2.distanceTransformWithLabels(
-            free, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
-        )
-        regions = kj.fill_nearest(regions, near, inside)
-    else:
-        regions = np.where(inside, regions, 0)
-    regions, faces, all_counts = _split_top_faces(
-        regions, hfill, valid, min_cells, max(params.top_band, 6 * noise_sigma)
-    )
-    # Relabel 1..K, dropping tiny segments.
-    lut, n_small, faces = _relabelling(regions, faces, all_counts, min_cells)
-    return lut[regions], hfill, n_dropped + n_small, faces

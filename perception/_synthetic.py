@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from retrieval.errors import ValidationError
-from retrieval.geometry import Superellipse, gauge_local, look_at_pose
+from retrieval.geometry import Superellipse, distance, gauge_local, look_at_pose
 
 __all__ = [
     "Prism",
@@ -233,8 +233,6 @@ def random_prisms(rng, n_objects=8, lower=(-0.25, -0.15), upper=(0.25, 0.15), ga
     -------
     list of Prism
     """
-    from retrieval.geometry import distance
-
     out = []
     for _ in range(200 * n_objects):
         if len(out) == n_objects:

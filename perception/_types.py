@@ -18,6 +18,9 @@ __all__ = [
     "STATUS_OK",
     "STATUS_NOTHING_SEEN",
     "STATUS_NO_PLANE",
+    "shelf_params",
+    "ROI_MARGIN",
+    "canonical_params",
 ]
 
 STATUS_OK = "ok"
@@ -389,3 +392,31 @@ class PerceptionResult:
             "n_points": self.n_points,
             "timings": dict(self.timings),
         }
+
+
+ROI_MARGIN = 0.003  # keep the inner faces of the shelf walls out of the object points (m)
+
+
+def shelf_params(scene, **overrides):
+    """PerceptionParams whose region of interest is the scene's shelf interior.
+
+    Parameters
+    ----------
+    scene : object
+        Anything with a ``shelf`` that has ``x_min``, ``x_max``, ``y_min``, ``y_max`` (m),
+        e.g. ``robots.ShelfScene``.
+    **overrides
+        Further PerceptionParams fields.
+    """
+    sh = scene.shelf
+    m = ROI_MARGIN
+    roi = ((sh.x_min + m, sh.y_min + m), (sh.x_max - m, sh.y_max - m))
+    return PerceptionParams(roi=roi, **overrides)
+
+
+def canonical_params(a, b, theta):
+    """Fold the symmetries: ``(a, b, theta)`` with ``a >= b`` and ``theta in [-pi/2, pi/2)``."""
+    if b > a:
+        a, b, theta = b, a, theta + 0.5 * np.pi
+    theta = (theta + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+    return float(a), float(b), float(theta)

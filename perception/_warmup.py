@@ -3,8 +3,8 @@
 The kernels compile the first time a process calls them and are cached next to their modules
 (``perception/__pycache__``). On a fresh clone that first call takes about a minute on the
 2-core machine, and whatever ran it (an episode, a benchmark) would report that minute as its
-perception time; ``scripts/setup.sh`` runs this once instead. With the cache in place it only
-loads the kernels (about a second).
+perception time; ``scripts/setup.sh`` runs this once instead. With the cache in place a process
+only loads the kernels it calls.
 """
 
 from __future__ import annotations
@@ -12,6 +12,16 @@ from __future__ import annotations
 import time
 
 import numpy as np
+
+from perception._enclose import enclose, hull_points
+from perception._pipeline import perceive
+from perception._synthetic import (
+    add_depth_noise,
+    default_intrinsics,
+    look_at_pose,
+    random_prisms,
+    render_prisms,
+)
 
 __all__ = ["warm_up"]
 
@@ -25,9 +35,6 @@ def warm_up(seed=0):
     float
         Seconds taken.
     """
-    from perception import add_depth_noise, default_intrinsics, look_at_pose, perceive
-    from perception._synthetic import random_prisms, render_prisms
-
     t = time.perf_counter()
     rng = np.random.default_rng(seed)
     K = default_intrinsics(640, 480, 60.0)
@@ -42,8 +49,6 @@ def warm_up(seed=0):
             raise RuntimeError(f"warm-up frame not perceived: {result.status} {result.message}")
     # The enclosing-superellipse kernels outside perceive's default path: without growth
     # (episode bodies, mesh bounds: perception._enclose.enclose) and the hull alone.
-    from perception._enclose import enclose, hull_points
-
     enclose(hull_points(rng.normal(0.0, 0.02, (32, 2))))
     return time.perf_counter() - t
 

@@ -125,9 +125,8 @@ def scene54_render():
 def scene54_noisy_frames():
     """Scene 54's clean depth and a noisy copy (sigma 2 mm, 3 % dropout), with its camera and
     the benchmark's parameters (the shelf's region of interest)."""
-    from perception._cli import ROI_MARGIN
     from perception._synthetic import add_depth_noise
-    from perception._types import PerceptionParams
+    from perception._types import ROI_MARGIN, PerceptionParams
 
     _prisms, depth = scene54_render()
     noisy = add_depth_noise(depth, 0.002, 0.03, np.random.default_rng(5))
@@ -135,3 +134,85 @@ def scene54_noisy_frames():
     m = ROI_MARGIN
     params = PerceptionParams(roi=((x0 + m, y0 + m), (x1 - m, y1 - m)))
     return [depth, noisy], SCENE54_K, SCENE54_T, params
+
+
+def split_markers_by_levels(dt, ratio, min_peak):
+    """Brute-force reference of ``perception._segment._split_markers``: the component tree
+    of the upper level sets ``{dt >= t}`` with one OpenCV connected-components labelling per
+    level of the ladder (the definition, level by level; the production kernel grows the same
+    tree by union-find in one pass)."""
+    import cv2
+
+    from perception._segment import _ladder, _u8
+
+    full = np.zeros(dt.shape, np.int32)
+    ladder = _ladder(dt, min_peak)
+    if ladder is None:
+        return full
+    crop, levels = ladder
+    dt = np.ascontiguousarray(dt[crop])
+    markers = full[crop]  # a view: writes land in ``full``
+    # The cells that reach the lowest level, grouped by the first level they reach: the cells
+    # of level i are then a prefix and its ring (the cells new at level i) a slice, so each
+    # level costs one connected-components call plus work on its ring and components only.
+    cells = np.flatnonzero(dt.ravel() >= min_peak)
+    vals = dt.ravel()[cells].astype(np.float64)  # same dtype as peaks: ufunc.at fast path
+    first_level = np.searchsorted(-levels, -vals, side="left")  # smallest i: val >= levels[i]
+    # Few levels: a stable sort of 16-bit keys is a radix sort.
+    order = np.argsort(first_level.astype(np.uint16), kind="stable")
+    cells, vals = cells[order], vals[order]
+    ends = np.cumsum(np.bincount(first_level, minlength=levels.size))
+    flat_markers = markers.ravel()
+    prev_labr, prev = None, {}
+    prev_rep = np.zeros(0, np.int64)  # one cell of each previous component (index = label)
+    k_prev = 0
+    n_mark = 0
+    for t, k_t in zip(levels, ends.tolist(), strict=True):
+        n, lab_img = cv2.connectedComponents(_u8(dt >= t), connectivity=8)
+        labr = lab_img.ravel()
+        ring_cells, ring_vals = cells[k_prev:k_t], vals[k_prev:k_t]
+        ring_lab = labr[ring_cells]
+        # Only components born at this level need their peak: all their cells are in the ring.
+        peaks = np.zeros(n)
+        np.maximum.at(peaks, ring_lab, ring_vals)
+        # Every component holds a previous one or was born in the ring: one cell of each
+        # (any, whichever write lands) comes from those two small sets.
+        rep = np.zeros(n, np.int64)
+        rep[ring_lab] = ring_cells
+        children = {}
+        if prev:
+            ids = np.arange(1, len(prev_rep))
+            parents = labr[prev_rep[1:]]
+            rep[parents] = prev_rep[1:]
+            for cid, par in zip(ids.tolist(), parents.tolist(), strict=True):
+                children.setdefault(par, []).append(cid)
+        cur = {}
+        for k in range(1, n):
+            kids = children.get(k, [])
+            if not kids:
+                cur[k] = (float(peaks[k]), False)
+                continue
+            strong = [c for c in kids if t < ratio * prev[c][0]]
+            split = any(prev[c][1] for c in kids)
+            if len(strong) + sum(prev[c][1] for c in kids if c not in strong) >= 2:
+                prev_cells = cells[:k_prev]
+                prev_lab = prev_labr[prev_cells]
+                for c in strong:
+                    if not prev[c][1]:
+                        n_mark += 1
+                        flat_markers[prev_cells[prev_lab == c]] = n_mark
+                split = True
+            cur[k] = (max(prev[c][0] for c in kids), split)
+        prev_labr, prev, prev_rep, k_prev = labr, cur, rep, k_t
+    # Components of the lowest level never split: one marker each, on their unmarked cells.
+    new_id = np.zeros(len(prev_rep), np.int32)
+    for k, (_pk, split) in prev.items():
+        if not split:
+            n_mark += 1
+            new_id[k] = n_mark
+    last = cells[:k_prev]
+    ids = new_id[prev_labr[last]]
+    fill = (ids > 0) & (flat_markers[last] == 0)
+    flat_markers[last[fill]] = ids[fill]
+    markers[:] = flat_markers.reshape(markers.shape)
+    return full

@@ -135,116 +135,51 @@ def test_batched_fit_equals_per_object_fits():
         np.testing.assert_allclose(b.residuals, one.residuals, atol=1e-8)
 
 
-def test_batched_lm_matches_scipy_trf_reference():
-    """The batched Levenberg-Marquardt minimizes the same robust cost as least_squares."""
-    pts, wts, truths = _outline_set(seed=1)
-    batched = fit_superellipses(pts, wts)
-    for p, w, b, t in zip(pts, wts, batched, truths, strict=True):
-        ref = fit_superellipse(p, w, method="trf")
-        assert b.success
-        assert b.cost <= ref.cost * 1.01, (b.cost, ref.cost)
-        assert np.linalg.norm(np.subtract(b.sq.center, ref.sq.center)) < 0.1e-3
-        assert footprint_iou(b.sq, ref.sq) > 0.99
-        assert footprint_iou(b.sq, t) > 0.97
+def test_jacobian_matches_finite_difference():
+    """The compiled residuals' analytic Jacobian is Gauss-Newton (``h = 1 / |grad N|`` held
+    fixed): exact on the curve, so compared with central differences at points on it."""
+    from perception._fit_kernels import _se_terms
 
+    rng = np.random.default_rng(4)
+    x = np.array([0.01, -0.02, 0.4, np.log(0.03), np.log(0.012), 0.3])
+    eps = 0.05 + 1.9 / (1 + np.exp(-0.3))
+    pts = Superellipse(0.03, 0.012, eps, (0.01, -0.02), 0.4).sample_boundary(40)
+    sw = rng.uniform(0.2, 1.0, 40)
 
-def _lm_problems(seed):
-    """Padded LM inputs of :func:`_outline_set` from every start, plus degenerate rows: a
-    start at the eps bound pushed outwards, and a start whose residuals are not finite."""
-    from perception._fit import _BOUNDS, _clean, _pad, _starts
+    def terms(x):
+        r, J, W = np.empty(40), np.empty((6, 40)), np.empty((8, 40))
+        _se_terms(x, pts, sw, 40, r, J, W)
+        return r, J
 
-    pts, wts, _ = _outline_set(seed=seed)
-    clean = [_clean(p, w) for p, w in zip(pts, wts, strict=True)]
-    width = max(len(p) for p, _ in clean)
-    P = _pad([p for p, _ in clean], width, 0.0)
-    for i, (p, _) in enumerate(clean):
-        P[i, len(p) :] = p[0]
-    S = _pad([w for _, w in clean], width, 0.0)
-    x0, own = [], []
-    for i, (p, _) in enumerate(clean):
-        st_i, _ = _starts(p)
-        x0 += st_i
-        own += [i] * len(st_i)
-    x0, own = np.array(x0), np.array(own)
-    at_bound = x0[:1].copy()
-    at_bound[0, 5] = _BOUNDS[1][5]
-    broken = x0[:1].copy()
-    broken[0, 3] = np.nan
-    return np.vstack([x0, at_bound, broken]), P[np.r_[own, 0, 0]], S[np.r_[own, 0, 0]]
-
-
-@pytest.mark.parametrize("loss", ["soft_l1", "linear", "cauchy", "huber", "arctan"])
-def test_compiled_lm_matches_numpy_reference(loss):
-    """The compiled kernel runs the NumPy batched iteration problem by problem: the same
-    accepted steps, iteration counts and convergence flags, equal to round-off."""
-    from perception._fit import _BOUNDS, _STALL, _terms
-    from perception._lm import batched_lm
-    from perception._lm_jit import superellipse_lm
-
-    x0, P, S = _lm_problems(seed=2)
-    kw = dict(
-        loss=loss, f_scale=0.0015, max_iter=50, ftol=1e-5, xtol=1e-5, bounds=_BOUNDS, stall=_STALL
-    )
-    with np.errstate(all="ignore"):
-        ref = batched_lm(_terms, x0, (P, S), **kw)
-    got = superellipse_lm(x0, P, S, **kw)
-    ok = np.isfinite(ref[1])
-    assert not ok[-1] and np.isinf(got[1][-1]) and not got[2][-1]  # the broken start
-    np.testing.assert_allclose(got[0][ok], ref[0][ok], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(got[1][ok], ref[1][ok], rtol=1e-9)
-    np.testing.assert_array_equal(got[2], ref[2])
-    np.testing.assert_array_equal(got[3], ref[3])
-    assert got[0][-2, 5] <= _BOUNDS[1][5]  # the bound holds
-
-
-def test_compiled_lm_rejects_unknown_loss():
-    from perception._lm_jit import superellipse_lm
-
-    with pytest.raises(ValueError, match="loss"):
-        superellipse_lm(np.zeros((1, 6)), np.zeros((1, 8, 2)), np.ones((1, 8)), loss="nope")
+    r, J = terms(x)
+    assert np.abs(r).max() < 1e-6  # on the curve
+    fd = np.empty((6, 40))
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = 1e-7
+        fd[k] = (terms(x + d)[0] - terms(x - d)[0]) / 2e-7
+    np.testing.assert_allclose(J, fd, rtol=1e-4, atol=1e-7)
 
 
 def test_fit_superellipses_empty_and_mismatched_input():
     assert fit_superellipses([]) == []
     with pytest.raises(ValueError):
         fit_superellipses([np.zeros((10, 2))], [np.ones(10), np.ones(10)])
-    with pytest.raises(ValueError, match="method"):
-        fit_superellipse(np.zeros((10, 2)), method="nope")
+    with pytest.raises(ValueError, match="loss"):
+        fit_superellipse(np.zeros((10, 2)), loss="nope")
 
 
 @pytest.mark.parametrize("loss", ["linear", "huber", "soft_l1", "cauchy", "arctan"])
 def test_robust_rho_derivative_matches_finite_difference(loss):
-    from perception._lm import robust_rho
+    from perception._fit_kernels import LOSS_CODES, _rho_drho
 
     z = np.linspace(0.01, 9.0, 50)
-    rho, drho = robust_rho(z, loss)
+    code = LOSS_CODES[loss]
+    rho, drho = np.array([_rho_drho(v, code) for v in z]).T
     h = 1e-6
-    fd = (robust_rho(z + h, loss)[0] - robust_rho(z - h, loss)[0]) / (2 * h)
+    fd = np.array([(_rho_drho(v + h, code)[0] - _rho_drho(v - h, code)[0]) / (2 * h) for v in z])
     np.testing.assert_allclose(drho, fd, rtol=1e-5, atol=1e-8)
     assert np.all(rho >= 0) and np.all(np.diff(rho) > 0)
-
-
-def test_lm_jacobian_matches_finite_difference():
-    from perception._fit import _residuals, _terms
-
-    rng = np.random.default_rng(4)
-    x = np.array([0.01, -0.02, 0.4, np.log(0.03), np.log(0.012), 0.3])
-    pts = rng.uniform(-0.05, 0.05, (40, 2))
-    sw = rng.uniform(0.2, 1.0, 40)
-    r, J = _terms(x[None], pts[None], sw[None])
-    np.testing.assert_allclose(r[0], _residuals(x, pts, sw))
-    # The analytic Jacobian is Gauss-Newton (h held fixed): exact on the curve, so compare
-    # at points on the current curve.
-    eps = 0.05 + 1.9 / (1 + np.exp(-0.3))
-    on = Superellipse(0.03, 0.012, eps, (0.01, -0.02), 0.4)
-    pts = on.sample_boundary(40)
-    _, J = _terms(x[None], pts[None], sw[None])
-    fd = np.empty((40, 6))
-    for k in range(6):
-        d = np.zeros(6)
-        d[k] = 1e-7
-        fd[:, k] = (_residuals(x + d, pts, sw) - _residuals(x - d, pts, sw)) / 2e-7
-    np.testing.assert_allclose(J[0].T, fd, rtol=1e-4, atol=1e-7)
 
 
 def test_box_eps_at_bound_converges_regression():

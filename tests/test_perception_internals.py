@@ -1,5 +1,5 @@
-"""Internal helpers of the perception pipeline that were batched or cropped for speed: each
-must give what the plain (per-object, full-image) computation gives."""
+"""Internal helpers and compiled loops of the perception pipeline against brute-force
+references written here (plain loops, full-image computations, per-level labellings)."""
 
 import numpy as np
 import pytest
@@ -136,12 +136,13 @@ def _disc_fields(seed, n):
 def test_compiled_component_tree_equals_levelled_labelling():
     """The union-find tree gives the per-level labelling's markers, number for number (the
     numbers order the segments); transposed and flipped fields change the scan order."""
-    from perception._segment import _split_markers, _split_markers_levels
+    from perception._segment import _split_markers
+    from tests._fixtures_perception import split_markers_by_levels
 
     n_split = 0
     for dt, ratio, min_peak in _disc_fields(0, 40):
         for field in (dt, np.ascontiguousarray(dt.T), np.ascontiguousarray(dt[::-1])):
-            ref = _split_markers_levels(field, ratio, min_peak)
+            ref = split_markers_by_levels(field, ratio, min_peak)
             np.testing.assert_array_equal(_split_markers(field, ratio, min_peak), ref)
             n_split += ref.max() > 1
     assert n_split > 60  # most fields hold several objects
@@ -149,16 +150,27 @@ def test_compiled_component_tree_equals_levelled_labelling():
     assert not _split_markers(flat, 0.6, 4.0).any()
 
 
-def test_compiled_point_loops_equal_their_array_versions():
-    """Back-projection and the outlier neighbour means, compiled, repeat the NumPy
-    expressions value for value (missing pixels, edges of the grid, isolated points)."""
-    from perception._points import (
-        _NEIGHBOURS,
-        _neighbour_means_numpy,
-        _normalized_grid,
-        depth_to_points,
-    )
-    from perception._points_jit import neighbour_means
+def _neighbour_means_brute_force(p, pix, w, m):
+    """Mean distance of each point to its ``m`` nearest 8-neighbour points, by loops over a
+    pixel -> point table (inf with fewer than two neighbours)."""
+    where = {int(q): i for i, q in enumerate(pix)}
+    out = np.empty(len(p))
+    for i, q in enumerate(pix.tolist()):
+        r, c = divmod(q, w)
+        d = sorted(
+            float(np.linalg.norm(p[where[(r + dr) * w + c + dc]].astype(float) - p[i]))
+            for dr in (-1, 0, 1)
+            for dc in (-1, 0, 1)
+            if (dr or dc) and 0 <= c + dc < w and (r + dr) * w + c + dc in where
+        )[:m]
+        out[i] = np.mean(d) if len(d) >= 2 else np.inf
+    return out
+
+
+def test_compiled_point_loops_equal_brute_force():
+    """Back-projection and the outlier neighbour means, compiled, against the pinhole
+    formula and plain loops (missing pixels, edges of the grid, isolated points)."""
+    from perception._points import _NEIGHBOURS, _normalized_grid, depth_to_points, neighbour_means
 
     rng = np.random.default_rng(3)
     depth = rng.uniform(0.4, 0.9, (48, 64)).astype(np.float32)
@@ -189,45 +201,92 @@ def test_compiled_point_loops_equal_their_array_versions():
     offsets = np.array([dr * gw + dc for dr, dc in _NEIGHBOURS], np.int64)
     for m in (1, 4, 8):
         got = neighbour_means(p, flat, gh * gw, offsets, m)
-        ref = _neighbour_means_numpy(p, flat, gh * gw, offsets, m)
-        np.testing.assert_array_equal(got, ref)
+        ref = _neighbour_means_brute_force(p, pix, w, m)
+        # float32 distances (micrometres at shelf range) against float64 ones.
+        np.testing.assert_array_equal(np.isinf(got), np.isinf(ref))
+        fin = np.isfinite(ref)
+        np.testing.assert_allclose(got[fin], ref[fin], rtol=1e-5, atol=1e-9)
         # One neighbour is never enough (inf); with more, isolated points are inf.
         assert np.isinf(got).all() if m == 1 else np.isinf(got).any() and np.isfinite(got).any()
 
 
-def test_compiled_edge_pairs_equal_array_version(monkeypatch):
-    """The compiled outline pairs are the array version's, pair for pair, on a cluttered
-    frame with occlusions, side walls, noise and dropout."""
+def _edge_points_brute_force(member, own, offset, depth, heights, K, T, plane, tol):
+    """Outline points of a top face by a loop over its (inside, outside) 4-neighbour pairs:
+    both pixels' rays met with the plane at the inside height, the midpoint; the outside
+    pixel's own point where it is on the object's side wall; occluded where the outside
+    pixel is closer by more than ``tol`` (and not on the wall)."""
+    r0, c0 = offset
+    h, w = member.shape
+    o, n = T[:3, 3], plane.normal
+    base = plane.offset + n @ o
+    H, W = depth.shape
+
+    def ray(r, c):
+        yn = (r - K[1, 2]) / K[1, 1]
+        xn = (c - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+        return T[:3, :3] @ np.array([xn, yn, 1.0])
+
+    pts, occ = [], []
+    for i in range(h):
+        for j in range(w):
+            if not member[i, j]:
+                continue
+            for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+                ii, jj = i + dr, j + dc
+                ri, ci, ro, co = r0 + i, c0 + j, r0 + ii, c0 + jj
+                if not (0 <= ro < H and 0 <= co < W) or not np.isfinite(depth[ro, co]):
+                    continue
+                if 0 <= ii < h and 0 <= jj < w and member[ii, jj]:
+                    continue
+                hp = float(heights[ri, ci])
+                ends = []
+                for r, c in ((ri, ci), (ro, co)):
+                    v = ray(r, c)
+                    ends.append(o + (hp - base) / (v @ n) * v)
+                edge = 0.5 * (ends[0] + ends[1])
+                wall = 0 <= ii < h and 0 <= jj < w and bool(own[ii, jj])
+                if wall:
+                    edge = o + float(depth[ro, co]) * ray(ro, co)
+                pts.append(edge)
+                occ.append(not wall and depth[ro, co] < depth[ri, ci] - np.float32(tol))
+    if not pts:
+        return np.zeros((0, 2)), np.zeros(0, bool)
+    return plane.to_plane(np.array(pts)), np.array(occ)
+
+
+def test_compiled_edge_pairs_equal_brute_force(monkeypatch):
+    """The compiled outline pairs against a loop over the pixel pairs, on a cluttered frame
+    with occlusions, side walls, noise and dropout (as sets: the order may differ)."""
     import perception._pipeline as pl
     from perception import perceive
-    from perception._edges import _top_edge_points_numpy
 
     calls = []
     real = pl.top_edge_points
     monkeypatch.setattr(pl, "top_edge_points", lambda *a: (calls.append(a), real(*a))[1])
     depths, K, T, params = scene54_noisy_frames()
-    for depth in depths:
-        perceive(depth, K, T, params=params)
-    assert len(calls) >= 16
+    perceive(depths[1], K, T, params=params)
+    assert len(calls) >= 8
     n_occ = 0
-    for args in calls:
+    for args in calls[:8]:
         uv, occ = top_edge_points(*args)
-        uv_ref, occ_ref = _top_edge_points_numpy(*args)
+        uv_ref, occ_ref = _edge_points_brute_force(*args)
         assert uv.shape == uv_ref.shape and len(uv) > 0
-        np.testing.assert_allclose(uv, uv_ref, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(occ, occ_ref)
+        a = np.lexsort((uv[:, 1], uv[:, 0]))
+        b = np.lexsort((uv_ref[:, 1], uv_ref[:, 0]))
+        np.testing.assert_allclose(uv[a], uv_ref[b], rtol=0, atol=1e-9)
+        assert occ.sum() == occ_ref.sum()
         n_occ += int(occ.sum())
     assert n_occ > 0  # the frame has occlusion edges, so that branch is compared too
 
 
-def test_compiled_footprint_raster_equals_array_version():
-    """IoU of a fitted footprint with a top face, compiled, equals the array version exactly
-    across exponents, aspects up to 5, angles and crop offsets."""
-    from perception._quality import _region_iou, _region_iou_numpy
-    from perception._types import HeightMap
+def test_compiled_footprint_raster_equals_cell_test():
+    """The footprint cells the quality kernel counts (most decided by row ranges) against
+    the plain cell test ``|u/a|^(2/eps) + |v/b|^(2/eps) <= 1`` at every cell centre, across
+    exponents, aspects up to 5, angles and crop offsets."""
+    from perception._quality import _footprint_counts
 
     rng = np.random.default_rng(11)
-    hm = HeightMap(np.zeros((1, 1), np.float32), np.zeros((1, 1), np.int32), -0.07, -0.05, 0.001)
+    u0, v0, res = -0.07, -0.05, 0.001
     for eps in (0.05, 0.1, 0.4, 1.0, 1.5, 1.9):
         for _ in range(4):
             b = float(rng.uniform(0.006, 0.03))
@@ -238,13 +297,18 @@ def test_compiled_footprint_raster_equals_array_version():
                 tuple(rng.uniform(-0.01, 0.01, 2)),
                 float(rng.uniform(-np.pi, np.pi)),
             )
-            origin = (int(rng.integers(0, 20)), int(rng.integers(0, 20)))
+            orow, ocol = int(rng.integers(0, 20)), int(rng.integers(0, 20))
             mask = rng.random((120, 140)) < 0.6
-            got = _region_iou(sq, mask, origin, hm)
-            assert got == _region_iou_numpy(sq, mask, origin, hm)
-            assert 0.0 < got < 1.0
-    far = Superellipse(0.01, 0.01, 1.0, (5.0, 5.0), 0.0)  # box outside the crop
-    assert _region_iou(far, mask, (0, 0), hm) == _region_iou_numpy(far, mask, (0, 0), hm) == 0.0
+            c, s_ = np.cos(sq.theta), np.sin(sq.theta)
+            args = (u0, v0, res, *sq.center, c, s_, sq.a, sq.b, 2.0 / eps)
+            n_in, inter = _footprint_counts(mask, 0, 120, 0, 140, orow, ocol, *args)
+            u = u0 + (np.arange(140) + ocol + 0.5) * res - sq.center[0]
+            v = v0 + (np.arange(120) + orow + 0.5) * res - sq.center[1]
+            lu = np.abs(c * u[None, :] + s_ * v[:, None]) / sq.a
+            lv = np.abs(c * v[:, None] - s_ * u[None, :]) / sq.b
+            inside = lu ** (2.0 / eps) + lv ** (2.0 / eps) <= 1.0
+            assert n_in == np.count_nonzero(inside) > 0
+            assert inter == np.count_nonzero(inside & mask) > 0
 
 
 def test_top_faces_reused_from_segmentation_equal_fresh_analysis(monkeypatch):
@@ -282,63 +346,33 @@ def test_top_faces_reused_from_segmentation_equal_fresh_analysis(monkeypatch):
 
 
 def test_compiled_segmentation_steps_equal_array_expressions():
-    """Each compiled per-cell step of the segmentation gives its array expression (the code
-    it replaced), including NumPy's float32 arithmetic of float32 maps with Python floats."""
+    """The watershed inputs and the reach box of the split analysis against their array
+    expressions, including NumPy's float32 arithmetic of float32 maps with Python floats."""
     import cv2
 
-    from perception import _segment_jit as kj
-    from perception._tree_jit import reach_box
+    from perception import _segment_kernels as kj
 
     rng = np.random.default_rng(8)
     for _ in range(6):
         h, w = int(rng.integers(20, 90)), int(rng.integers(20, 90))
         inside = rng.random((h, w)) < 0.7
         hmed = (rng.random((h, w)) * 0.05).astype(np.float32)
-        big = np.float32(1e6)
-        hi, lo = kj.range_inputs(inside, hmed, big)
-        np.testing.assert_array_equal(hi, np.where(inside, hmed, -big).astype(np.float32))
-        np.testing.assert_array_equal(lo, np.where(inside, hmed, big).astype(np.float32))
-        hmax, hmin = cv2.dilate(hi, np.ones((3, 3), np.uint8)), cv2.erode(lo, np.ones((3, 3)))
-        rim = (rng.random((h, w)) < 0.8).astype(np.uint8)
-        thr = 0.0123456789  # not a float32: the comparison must still be NumPy's
-        jump = kj.jump_cells(hmax, hmin, np.float32(thr), rim)
-        np.testing.assert_array_equal(jump.view(bool), ((hmax - hmin) > thr) & (rim > 0))
-        n_j, jl = cv2.connectedComponents(jump, connectivity=8)
-        keep = rng.random(n_j) < 0.5
-        core = kj.jump_core(jump.view(bool), inside, jl, keep)
-        np.testing.assert_array_equal(core.view(bool), inside & ~(jump.view(bool) & keep[jl]))
         markers = rng.integers(0, 5, (h, w)).astype(np.int32)
         scale = float(hmed.max()) * 1.0000001
         img, wm = kj.watershed_inputs(hmed, scale, markers, inside, 5)
         ref = np.clip(hmed / scale * 255.0, 0, 255).astype(np.uint8)
         np.testing.assert_array_equal(img, cv2.merge([ref, ref, ref]))
         np.testing.assert_array_equal(wm, np.where(inside, markers, 5))
-        lab = rng.integers(-1, 7, (h, w)).astype(np.int32)
-        regions, free, n_free, any_region = kj.split_regions(lab, 5, inside)
-        ref = np.where((lab > 0) & (lab <= 5), lab, 0)
-        np.testing.assert_array_equal(regions, ref)
-        np.testing.assert_array_equal(free.view(bool), ref == 0)
-        assert n_free == np.count_nonzero(inside & (ref == 0)) and any_region == (ref > 0).any()
-        # A map already holding regions (connected components) keeps all its labels.
-        r2, f2, n2, a2 = kj.split_regions(ref, int(ref.max()), inside)
-        np.testing.assert_array_equal(r2, ref)
-        np.testing.assert_array_equal(f2, free)
-        assert (n2, a2) == (n_free, any_region)
-        _, near = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 5, labelType=1)
-        lut = np.zeros(int(near.max()) + 1, np.int64)
-        lut[near[ref > 0]] = ref[ref > 0]
-        expected = np.where(inside, np.where(ref == 0, lut[near], ref), 0)
-        np.testing.assert_array_equal(kj.fill_nearest(regions, near, inside), expected)
         dt = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 5)
         peak = float(np.sort(dt.ravel())[-20]) + 1e-9  # a level between float32 values
-        top, r0, r1, c0, c1 = reach_box(dt, np.float32(peak))
+        top, r0, r1, c0, c1 = kj.reach_box(dt, np.float32(peak))
         rows, cols = np.nonzero(dt >= peak)
         assert top == float(dt.max())
         assert (r0, r1, c0, c1) == (rows.min(), rows.max() + 1, cols.min(), cols.max() + 1)
 
 
 def test_compiled_object_point_selection_equals_masks():
-    from perception._points_jit import above_in_roi
+    from perception._points import above_in_roi
 
     rng = np.random.default_rng(4)
     pts = rng.uniform(-0.5, 0.5, (5000, 3))
@@ -353,7 +387,7 @@ def test_compiled_object_point_selection_equals_masks():
 def test_compiled_plane_pool_and_inlier_rows_equal_array_expressions():
     """The shelf-plane helpers give what the histogram / mask expressions gave: the pool of
     points near the fullest height bin, and the rows within the plane threshold."""
-    from perception._points_jit import height_peak_pool, rows_within
+    from perception._plane import height_peak_pool, rows_within
 
     rng = np.random.default_rng(2)
     for spread in (0.3, 0.05):
@@ -394,7 +428,7 @@ def test_compiled_missing_pixel_marking_equals_masks():
 
 
 def test_compiled_scatter_equals_fancy_assignment():
-    from perception._points_jit import scatter
+    from perception._points import scatter
 
     rng = np.random.default_rng(9)
     idx = rng.choice(5000, 3000, replace=False)

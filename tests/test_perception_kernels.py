@@ -1,9 +1,23 @@
-"""Compiled loops of the height-map, plane and per-object stages of perception: each must give
-what the array expressions it replaced gave, value for value."""
+"""Compiled loops of the height-map, plane and per-object stages of perception against
+brute-force references written here (array expressions, scipy), value for value."""
 
 import numpy as np
 
-from perception._heightmap import _build_heightmap_cells, _build_heightmap_numpy, points_to_cells
+from perception._heightmap import _build_heightmap_cells, points_to_cells
+
+
+def _heightmap_reference(uv, heights, hm):
+    """Maximum height and count per cell of ``hm``'s grid by ``np.maximum.at``/``bincount``."""
+    h, w = hm.shape
+    cols = np.floor((uv[:, 0] - hm.u0) / hm.resolution).astype(np.int64)
+    rows = np.floor((uv[:, 1] - hm.v0) / hm.resolution).astype(np.int64)
+    ok = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    flat = rows[ok] * w + cols[ok]
+    hmax = np.full(h * w, -np.inf)
+    np.maximum.at(hmax, flat, heights[ok])
+    hmax[~np.isfinite(hmax)] = np.nan
+    count = np.bincount(flat, minlength=h * w)
+    return hmax.reshape(h, w).astype(np.float32), count.reshape(h, w)
 
 
 def _clustered_uv(rng, n=6000):
@@ -21,19 +35,21 @@ def test_compiled_heightmap_equals_maximum_at_and_bincount():
         uv = _clustered_uv(rng)
         h = rng.uniform(0.005, 0.3, len(uv))
         hm, cell = _build_heightmap_cells(uv, h, res)
-        ref = _build_heightmap_numpy(uv, h, res)
-        assert (hm.u0, hm.v0, hm.resolution) == (ref.u0, ref.v0, ref.resolution)
-        assert hm.height.dtype == ref.height.dtype == np.float32
-        assert hm.count.dtype == ref.count.dtype == np.int32
-        np.testing.assert_array_equal(hm.height, ref.height)  # NaN where empty, in both
-        np.testing.assert_array_equal(hm.count, ref.count)
+        ref_h, ref_c = _heightmap_reference(uv, h, hm)
+        # The grid holds every point with its margin of cells.
+        assert hm.u0 < uv[:, 0].min() and hm.v0 < uv[:, 1].min()
+        assert hm.u0 + hm.shape[1] * res > uv[:, 0].max() and hm.resolution == res
+        assert hm.height.dtype == np.float32 and hm.count.dtype == np.int32
+        np.testing.assert_array_equal(hm.height, ref_h)  # NaN where empty, in both
+        np.testing.assert_array_equal(hm.count, ref_c)
+        assert hm.count.sum() == len(uv)
         assert np.isnan(hm.height).any() and (hm.count > 1).any()
         rows, cols, inside = points_to_cells(hm, uv)
         np.testing.assert_array_equal(cell, np.where(inside, rows * hm.shape[1] + cols, -1))
 
 
 def test_compiled_spacing_equals_array_expression():
-    from perception._heightmap_jit import median_spacing
+    from perception._heightmap import median_spacing
 
     rng = np.random.default_rng(12)
     origin = np.array([0.1, -0.3, 0.9])
@@ -49,7 +65,7 @@ def test_compiled_spacing_equals_array_expression():
 
 
 def test_compiled_cell_labels_equal_where_and_gather():
-    from perception._heightmap_jit import cell_labels
+    from perception._heightmap import cell_labels
 
     rng = np.random.default_rng(13)
     labels = rng.integers(0, 7, (40, 50)).astype(np.int32)
@@ -90,7 +106,7 @@ def test_plane_fit_heights_equal_plane_height_for_axis_and_tilted_up():
 def test_compiled_label_boxes_equal_find_objects_and_bincount():
     from scipy.ndimage import find_objects
 
-    from perception._segment_jit import label_boxes
+    from perception._segment_kernels import label_boxes
 
     rng = np.random.default_rng(14)
     lab = np.zeros((70, 90), np.int32)
@@ -108,7 +124,7 @@ def test_compiled_label_boxes_equal_find_objects_and_bincount():
 
 
 def test_compiled_face_pixels_and_median_equal_masks_and_nanmedian():
-    from perception._objects_jit import face_median, face_pixels
+    from perception._edges import face_median, face_pixels
 
     rng = np.random.default_rng(15)
     plab = rng.integers(0, 4, (50, 60)).astype(np.int32)
@@ -140,9 +156,17 @@ def test_compiled_face_pixels_and_median_equal_masks_and_nanmedian():
         assert face_median(member, own, h, r0, c0) == np.median(vals)
 
 
-def test_compiled_even_subsample_equals_array_version():
-    from perception._objects_jit import even_subsample
-    from perception._pipeline import _even_subsample
+def _even_subsample_reference(uv, weights, n_max):
+    """At most ``n_max`` points, evenly spread in angle about the centroid, by a stable sort."""
+    c = uv.mean(axis=0)
+    order = np.argsort(np.arctan2(uv[:, 1] - c[1], uv[:, 0] - c[0]), kind="stable")
+    if len(order) > n_max:
+        order = order[np.linspace(0, len(order), int(n_max), endpoint=False).astype(int)]
+    return uv[order], weights[order]
+
+
+def test_compiled_even_subsample_equals_stable_angle_sort():
+    from perception._edges import even_subsample
 
     rng = np.random.default_rng(16)
     for n, n_max in ((50, 160), (400, 160), (161, 160), (1000, 37)):
@@ -152,14 +176,14 @@ def test_compiled_even_subsample_equals_array_version():
         uv[: n // 8] = uv[n // 8 : 2 * (n // 8)]  # duplicated pixels give equal angles
         occ = rng.random(n) < 0.3
         got_uv, got_w = even_subsample(uv, occ, 0.05, n_max)
-        want_uv, want_w = _even_subsample(uv, np.where(occ, 0.05, 1.0), n_max)
+        want_uv, want_w = _even_subsample_reference(uv, np.where(occ, 0.05, 1.0), n_max)
         np.testing.assert_array_equal(got_uv, want_uv)
         np.testing.assert_array_equal(got_w, want_w)
         assert len(got_uv) == min(n, n_max)
 
 
 def test_compiled_count_within_equals_count_nonzero():
-    from perception._points_jit import count_within
+    from perception._plane import count_within
 
     r = np.random.default_rng(17).normal(0, 0.01, 5000)
     r[:3] = (0.004, -0.004, np.nan)  # on the threshold (outside) and not a number (outside)
@@ -174,15 +198,16 @@ def test_warm_up_readies_the_kernels_of_the_default_path():
     import sys
 
     check = """
-from perception import _fit_jit, _heightmap_jit, _labels_jit, _lm_jit, _objects_jit
-from perception import _points_jit, _segment_jit, _tree_jit
+from perception import _edges, _enclose_kernels, _fit_kernels, _heightmap, _plane, _points
+from perception import _quality, _segment_kernels
 from perception._warmup import warm_up
 
 kernels = [
-    _points_jit.backproject, _points_jit.neighbour_means, _heightmap_jit.cell_maxima,
-    _segment_jit.jump_core_fused, _labels_jit.top_faces, _labels_jit.nearest_regions_near,
-    _tree_jit._tree_kernel, _objects_jit.edge_pairs, _objects_jit.even_subsample,
-    _lm_jit.fit_batch, _fit_jit.quality_terms,
+    _points.backproject, _points.neighbour_means, _plane.ransac_plane, _heightmap.cell_maxima,
+    _segment_kernels.jump_core_fused, _segment_kernels.top_faces,
+    _segment_kernels.nearest_regions_near, _segment_kernels._tree_kernel, _edges.edge_pairs,
+    _edges.even_subsample, _fit_kernels.fit_batch, _quality.quality_terms,
+    _enclose_kernels.enclose_sets,
 ]
 assert not any(k.signatures for k in kernels)
 assert warm_up() > 0.0

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from perception import add_depth_noise, perceive
+from perception._containment import stick_out
 from perception._enclose import enclose, enclose_batch, hull_points
-from perception._metrics import stick_out
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
 from tests._fixtures_perception import SCENES, K, T, cached_render
@@ -128,3 +128,32 @@ def test_flagged_fit_is_replaced_by_the_fallback():
         reasons = o.quality.reason.split(";")
         if {"shape_mismatch", "rms", "not_converged"} & set(reasons):
             assert "fallback" in reasons and o.quality.flagged
+
+
+def _dome(rng, r=0.03, h=0.04, n=3000):
+    """Points of a dome (highest at its middle) standing on the plane at the origin."""
+    p = rng.uniform(-r, r, (n, 2))
+    p = p[np.hypot(*p.T) <= r]
+    return p, h * np.sqrt(np.clip(1.0 - (np.hypot(*p.T) / r) ** 2, 0.0, 1.0))
+
+
+def test_shadow_reach_equals_ray_casting():
+    """How far the object's own shadow reaches beyond its far side: each point's camera ray
+    met with the plane by explicit 3-D intersection, the farthest along the view."""
+    from perception._obstacles import _shadow_reach
+
+    rng = np.random.default_rng(3)
+    uv, h = _dome(rng)
+    cam_uv, cam_h = np.array([0.0, -0.35]), 0.5
+    d = np.array([0.0, 1.0])
+    t_far = float((uv @ d).max())
+    cam = np.r_[cam_uv, cam_h]
+    ground = []
+    for p, z in zip(uv, h, strict=True):
+        ray = np.r_[p, z] - cam
+        ground.append((cam + (-cam_h / ray[2]) * ray)[:2])
+    want = float((np.array(ground) @ d).max()) - t_far
+    assert _shadow_reach(uv, h, cam_uv, cam_h, d, t_far) == pytest.approx(want, abs=1e-12)
+    # A dome hides less than a box of its height would (its top is at its middle).
+    box_shadow = 0.04 * 0.35 / (0.5 - 0.02)
+    assert 0.0 < want < 0.5 * box_shadow

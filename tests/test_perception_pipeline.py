@@ -220,14 +220,20 @@ def test_touching_objects_with_8mm_height_step_not_merged_regression():
 
 def test_sorting_network_sorts_every_binary_input():
     # 0-1 principle: a comparator network sorting all 2^8 binary inputs sorts every input.
-    from perception._points import _smallest_rows
+    from perception._points import _sort8
 
-    bits = ((np.arange(256)[None, :] >> np.arange(8)[:, None]) & 1).astype(float)
-    np.testing.assert_array_equal(_smallest_rows(bits, 8), np.sort(bits, axis=0))
+    bits = ((np.arange(256)[:, None] >> np.arange(8)[None, :]) & 1).astype(np.float32)
+    for row in bits:
+        d = row.copy()
+        _sort8(d)
+        np.testing.assert_array_equal(d, np.sort(row))
     rng = np.random.default_rng(0)
-    d = rng.random((8, 500))
-    d[rng.random((8, 500)) < 0.3] = np.inf
-    np.testing.assert_array_equal(_smallest_rows(d, 4), np.sort(d, axis=0)[:4])
+    for _ in range(50):
+        row = rng.random(8).astype(np.float32)
+        row[rng.random(8) < 0.3] = np.inf
+        d = row.copy()
+        _sort8(d)
+        np.testing.assert_array_equal(d, np.sort(row))
 
 
 @pytest.mark.parametrize("eps", [0.05, 0.1, 0.7, 1.0, 1.9])
@@ -241,41 +247,69 @@ def test_quality_boundary_samples_match_sample_boundary_regression(eps):
 
 
 @pytest.mark.parametrize("eps", [0.1, 0.8, 1.9])
-def test_region_iou_equals_gauge_raster(eps):
-    from perception._quality import _region_iou
+def test_quality_iou_equals_gauge_raster(eps):
+    from perception import PerceptionParams
+    from perception._fit import SEResult
+    from perception._quality import _quality
     from perception._types import HeightMap
 
     sq = Superellipse(0.03, 0.011, eps, (0.012, -0.004), 0.7)
     hm = HeightMap(np.zeros((1, 1), np.float32), np.zeros((1, 1), np.int32), -0.05, -0.04, 0.001)
     rows, cols = np.mgrid[0:80, 0:100]
     inside = (sq.gauge(hm.cell_to_plane(cols.ravel(), rows.ravel())) <= 1).reshape(80, 100)
-    assert _region_iou(sq, inside, (0, 0), hm) == 1.0
+    uv = sq.sample_boundary(32)
+    fit = SEResult(sq, np.zeros(32), True, 0.0)
+
+    def iou(mask, origin):
+        return _quality(fit, uv, np.ones(32, bool), mask, origin, hm, PerceptionParams()).mask_iou
+
+    assert iou(inside, (0, 0)) == 1.0
     shifted = np.roll(inside, 3, axis=1)
     expected = np.sum(inside & shifted) / np.sum(inside | shifted)
-    assert abs(_region_iou(sq, shifted, (0, 0), hm) - expected) < 1e-12
+    assert abs(iou(shifted, (0, 0)) - expected) < 1e-12
     # A crop offset is honoured: the same mask seen from a crop origin 5 rows down.
-    assert _region_iou(sq, inside[5:], (5, 0), hm) == 1.0
+    assert iou(inside[5:], (5, 0)) == 1.0
 
 
-def test_shelf_plane_ransac_runs_every_iteration_regression(monkeypatch):
+def test_ransac_trial_equals_brute_force_inlier_count():
+    """The compiled RANSAC keeps the trial plane with most points within the threshold
+    (first on ties), skipping collinear triples: against NumPy counts of every trial."""
+    from perception._plane import plane_inliers, ransac_plane
+
+    rng = np.random.default_rng(5)
+    board = np.c_[rng.uniform(-0.3, 0.3, (3000, 2)), rng.normal(0.0, 0.002, 3000)]
+    clutter = rng.uniform([-0.3, -0.3, 0.0], [0.3, 0.3, 0.2], (2000, 3))
+    pts = np.vstack([board, clutter])
+    triples = rng.integers(0, len(pts), (40, 3))
+    triples[0] = (0, 0, 1)  # degenerate: skipped
+    model, n_in = ransac_plane(pts, triples, 0.005)
+    counts = []
+    for i, j, k in triples:
+        n = np.cross(pts[j] - pts[i], pts[k] - pts[i])
+        if np.linalg.norm(n) <= 1e-12:
+            counts.append(-1)
+            continue
+        n /= np.linalg.norm(n)
+        counts.append(int(np.count_nonzero(np.abs((pts - pts[i]) @ n) < 0.005)))
+    best = int(np.argmax(counts))
+    assert n_in == counts[best] > 1500
+    i, j, k = triples[best]
+    n = np.cross(pts[j] - pts[i], pts[k] - pts[i])
+    n /= np.linalg.norm(n)
+    assert abs(abs(model[:3] @ n) - 1.0) < 1e-12
+    idx = plane_inliers(pts, model, 0.005)
+    np.testing.assert_array_equal(idx, np.flatnonzero(np.abs(pts @ model[:3] + model[3]) < 0.005))
+
+
+def test_shelf_plane_repeats_exactly_regression():
     """Open3D's RANSAC stopped early at a moment set by its threads' interleaving, so the same
     points gave one of two shelf planes from call to call (bench scenes 27 and 28 at sigma =
-    2 mm: object angles differed by up to 0.07 rad between runs of the same frame). The call
-    must turn the early stop off (probability 1), and the plane must repeat exactly."""
-    import open3d as o3d
-
+    2 mm: object angles differed by up to 0.07 rad between runs of the same frame). With the
+    same generator the plane must repeat exactly."""
     from perception import PerceptionParams
     from perception._plane import fit_shelf_plane
     from perception._points import depth_to_points, validate_inputs
 
-    calls = []
-    real = o3d.geometry.PointCloud.segment_plane
-
-    def spy(self, *args, **kwargs):
-        calls.append(kwargs)
-        return real(self, *args, **kwargs)
-
-    monkeypatch.setattr(o3d.geometry.PointCloud, "segment_plane", spy)
     _, clean = scene54_render()
     depth = add_depth_noise(clean, 0.002, 0.05, np.random.default_rng(27))
     pts = np.asarray(depth_to_points(*validate_inputs(depth, SCENE54_K, SCENE54_T))[0])
@@ -283,6 +317,5 @@ def test_shelf_plane_ransac_runs_every_iteration_regression(monkeypatch):
     models = [
         fit_shelf_plane(pts, SCENE54_T[:3, 3], params, np.random.default_rng(0)) for _ in range(4)
     ]
-    assert calls and all(c.get("probability") == 1.0 for c in calls)
     for m in models[1:]:
         assert np.array_equal(m.normal, models[0].normal) and m.offset == models[0].offset

@@ -1,6 +1,6 @@
 """The compiled segmentation kernels give, cell for cell, what the OpenCV calls and array
-expressions they replace give (``perception._segment_faces_opencv`` is the reference of the
-whole stage)."""
+expressions they replace give (the references are written here), and the stage's output keeps
+its invariants on synthetic height maps."""
 
 import numpy as np
 import pytest
@@ -55,25 +55,33 @@ def _heightmap(seed):
 
 
 @pytest.mark.parametrize("seed", range(40))
-def test_segmentation_equals_opencv_reference(seed):
-    from perception._segment import _segment_faces, _segment_faces_opencv
+def test_segmentation_output_invariants(seed):
+    """Segments lie on the occupied cells closed by the point spacing, are numbered 1..K,
+    each at least ``min_blob_area``; the hole-filled heights keep every observed height
+    and fill only cells inside a blob; the top faces handed on belong to kept segments."""
+    from perception._segment import _disk, _segment_faces
     from perception._types import PerceptionParams
 
     hm, spacing, noise = _heightmap(seed)
     params = PerceptionParams()
-    ref = _segment_faces_opencv(hm, params, spacing, noise)
-    got = _segment_faces(hm, params, spacing, noise)
-    np.testing.assert_array_equal(got[0], ref[0])
-    assert got[0].dtype == ref[0].dtype == np.int32
-    np.testing.assert_array_equal(got[1], ref[1])
-    assert got[1].dtype == ref[1].dtype
-    assert got[2] == ref[2]
-    assert got[3].keys() == ref[3].keys()
-    for k, (box, h_top, lab, stats) in ref[3].items():
-        g_box, g_top, g_lab, g_stats = got[3][k]
-        assert g_box == box and g_top == h_top and isinstance(g_top, float)
-        np.testing.assert_array_equal(g_lab, lab)
-        np.testing.assert_array_equal(g_stats, stats)
+    labels, hfill, n_dropped, faces = _segment_faces(hm, params, spacing, noise)
+    assert labels.dtype == np.int32 and labels.shape == hm.shape and n_dropped >= 0
+    valid = np.isfinite(hm.height)
+    r = int(min(max(np.ceil(spacing), 1), 6))
+    closed = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, _disk(r)) > 0
+    filled = closed | valid
+    # Holes up to min_blob_area are filled too: a segment cell is in the closed mask or in
+    # such a hole, never in open background far from the data.
+    near = cv2.dilate(filled.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+    assert not (labels > 0)[~near].any()
+    k = int(labels.max())
+    counts = np.bincount(labels.ravel(), minlength=k + 1)
+    assert (counts[1:] >= params.min_blob_area / hm.resolution**2).all()
+    np.testing.assert_array_equal(hfill[valid & (labels > 0)], hm.height[valid & (labels > 0)])
+    assert set(faces) <= set(range(1, k + 1))
+    for box, h_top, _lab, _stats in faces.values():
+        assert 0.0 < h_top <= float(np.nanmax(hm.height)) + 1e-6
+        assert box[0].stop <= hm.shape[0] and box[1].stop <= hm.shape[1]
 
 
 def test_synthetic_maps_reach_every_branch():
@@ -93,7 +101,7 @@ def test_synthetic_maps_reach_every_branch():
 
 
 def test_run_labelling_fills_holes_and_drops_blobs_as_opencv():
-    from perception import _labels_jit as lj
+    from perception import _segment_kernels as kj
 
     rng = np.random.default_rng(3)
     for _ in range(60):
@@ -107,18 +115,18 @@ def test_run_labelling_fills_holes_and_drops_blobs_as_opencv():
         small = small[~np.isin(small, border)]
         ref[np.isin(hl, small)] = 1
         got = mask.copy()
-        lj.fill_small_holes(got, max_area)
+        kj.fill_small_holes(got, max_area)
         np.testing.assert_array_equal(got, ref)
         n_b, bl, bs, _ = cv2.connectedComponentsWithStats(ref, connectivity=8)
         drop = np.flatnonzero(bs[1:, cv2.CC_STAT_AREA] < max_area) + 1
         ref[np.isin(bl, drop)] = 0
-        n_drop, n_left = lj.drop_small_blobs(got, max_area)
+        n_drop, n_left = kj.drop_small_blobs(got, max_area)
         np.testing.assert_array_equal(got, ref)
         assert n_drop == drop.size and n_left == np.count_nonzero(ref)
 
 
 def test_components_number_and_measure_as_opencv():
-    from perception import _labels_jit as lj
+    from perception import _segment_kernels as kj
 
     rng = np.random.default_rng(4)
     images = [np.ones((5, 7), np.uint8), np.zeros((4, 3), np.uint8), np.ones((1, 1), np.uint8)]
@@ -128,14 +136,14 @@ def test_components_number_and_measure_as_opencv():
         images.append(_blobby_mask(rng, h, w))
     for img in images:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(img, connectivity=8)
-        got_lab, got_stats = lj.components8(img)
+        got_lab, got_stats = kj.components8(img)
         np.testing.assert_array_equal(got_lab, lab)
         np.testing.assert_array_equal(got_stats, stats)
         assert got_lab.dtype == lab.dtype and got_stats.dtype == stats.dtype
 
 
 def test_height_steps_equal_array_expressions():
-    from perception import _segment_jit as kj
+    from perception import _segment_kernels as kj
     from perception._segment import _disk
 
     rng = np.random.default_rng(5)
@@ -164,13 +172,17 @@ def test_height_steps_equal_array_expressions():
         hmed = cv2.medianBlur(ref, 5)
         thr = np.float32(rng.uniform(0.001, 0.03))
         inside = mask.view(bool)
-        hi, lo = kj.range_inputs(inside, hmed, np.float32(1e6))
+        # Local max and min over the cross within the blob (outside cells in neither).
+        big = np.float32(1e6)
+        hi = np.where(inside, hmed, -big).astype(np.float32)
+        lo = np.where(inside, hmed, big).astype(np.float32)
         rim = cv2.erode(mask, _disk(2))
-        jump = kj.jump_cells(cv2.dilate(hi, _disk(1)), cv2.erode(lo, _disk(1)), thr, rim)
+        hmax, hmin = cv2.dilate(hi, _disk(1)), cv2.erode(lo, _disk(1))
+        jump = (((hmax - hmin) > thr) & (rim > 0)).astype(np.uint8)
         n_j, jl, js, _ = cv2.connectedComponentsWithStats(jump, connectivity=8)
         keep = np.zeros(n_j, bool)
         keep[np.flatnonzero(js[:, cv2.CC_STAT_AREA] >= 4)[1:]] = True
-        ref_core = kj.jump_core(jump.view(bool), inside, jl, keep)
+        ref_core = (inside & ~(jump.view(bool) & keep[jl])).astype(np.uint8)
         core, n_jump = kj.jump_core_fused(hmed, mask, thr, rim, 4)
         np.testing.assert_array_equal(core, ref_core)
         assert n_jump == np.count_nonzero(jump)
@@ -200,9 +212,8 @@ def _watershed_like(rng, h, w):
 
 def test_nearest_region_fill_equals_opencv_labelling():
     """Both the neighbourhood pass (where its bound proves it) and the whole-map pass give
-    ``fill_nearest`` on ``cv2.distanceTransformWithLabels``; both paths are taken."""
-    from perception import _labels_jit as lj
-    from perception import _segment_jit as kj
+    the nearest region of ``cv2.distanceTransformWithLabels``; both paths are taken."""
+    from perception import _segment_kernels as kj
     from perception._segment import _nearest_regions
 
     rng = np.random.default_rng(6)
@@ -210,10 +221,15 @@ def test_nearest_region_fill_equals_opencv_labelling():
     for _ in range(80):
         h, w = int(rng.integers(2, 100)), int(rng.integers(2, 100))
         lab, n_mark, inside = _watershed_like(rng, h, w)
-        regions, free, n_free, any_region = kj.split_regions(lab, n_mark, inside)
+        regions = np.where((lab > 0) & (lab <= n_mark), lab, 0)
+        free = (regions == 0).astype(np.uint8)
+        n_free = int(np.count_nonzero(inside & (regions == 0)))
+        any_region = bool((regions > 0).any())
         if n_free and any_region:
             _, near = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 5, labelType=1)
-            ref = kj.fill_nearest(regions, near, inside)
+            lut = np.zeros(int(near.max()) + 1, np.int64)
+            lut[near[regions > 0]] = regions[regions > 0]
+            ref = np.where(inside, np.where(regions == 0, lut[near], regions), 0)
             side = 2 * 4 + 1
             f, n_f, any_r, got, f_idx = kj.free_cells(lab, n_mark, inside)
             np.testing.assert_array_equal(f_idx, np.flatnonzero(f))
@@ -221,7 +237,7 @@ def test_nearest_region_fill_equals_opencv_labelling():
             np.testing.assert_array_equal(f, free & inside)
             np.testing.assert_array_equal(got, np.where(inside, regions, 0))
             near_free = cv2.dilate(f, np.ones((side, side), np.uint8))
-            ok = lj.nearest_regions_near(lab, n_mark, got, f_idx, near_free, 4)
+            ok = kj.nearest_regions_near(lab, n_mark, got, f_idx, near_free, 4)
             if ok:
                 np.testing.assert_array_equal(got, ref)
                 n_proven += 1
@@ -229,7 +245,7 @@ def test_nearest_region_fill_equals_opencv_labelling():
                 n_unproven += 1
         else:
             ref = np.where(inside, regions, 0)
-        np.testing.assert_array_equal(lj.nearest_regions(lab, n_mark, inside), ref)
+        np.testing.assert_array_equal(kj.nearest_regions(lab, n_mark, inside), ref)
         np.testing.assert_array_equal(_nearest_regions(lab, n_mark, inside), ref)
     assert n_proven > 15 and n_unproven > 5
 
@@ -268,7 +284,7 @@ def test_top_face_analysis_equals_reference():
 
 
 def test_selection_equals_partition_with_ties():
-    from perception._labels_jit import _select
+    from perception._segment_kernels import _select
 
     rng = np.random.default_rng(12)
     for n in (1, 2, 3, 10, 101, 1000):

@@ -1,30 +1,20 @@
-"""Compiled robust Levenberg-Marquardt for the superellipse outline fit (Numba), and the
-compiled driver of :func:`perception._fit.fit_superellipses`.
+"""Compiled robust Levenberg-Marquardt of the superellipse outline fit (Numba), with its starts
+and start selection: the fit of :func:`perception._fit.fit_superellipses` after its OpenCV
+calls, in one call (:func:`fit_batch`) instead of some 80 small NumPy operations per object.
 
-:func:`superellipse_lm` runs the same iteration as :func:`perception._lm.batched_lm` on the
-residuals of :func:`perception._fit._terms`, problem by problem in one compiled loop: IRLS
-weights from the robust loss, Marquardt damping ``lambda diag(J^T W J)``, the bound active set
-with clipped steps, and the ``ftol`` / ``xtol`` / stall tests. The NumPy version evaluates all
-problems together but pays a fixed cost per array operation (about 60 per iteration) and
-iterates until the slowest problem has converged; here each problem stops on its own.
-``batched_lm`` stays the reference the tests compare with.
+The residual of an outline point is its first-order geometric distance to the curve,
+``(N - 1) / |grad N|`` (see :mod:`perception._fit`). An evaluation (:func:`_evaluate`) runs
+the per-point chain of the residuals phase by phase (:func:`_gauge_parts`), then the analytic
+Gauss-Newton Jacobian, then the robust cost and the normal equations in scalar accumulators.
+The iteration (:func:`_lm_one`): IRLS weights from the robust loss (the Gauss-Newton matrix
+weighted by ``rho'(z)``, ``z = (r / f_scale)^2``: the exact gradient of
+``0.5 f_scale^2 sum rho(z)``, the ``rho''`` term dropped), Marquardt damping
+``lambda diag(J^T W J)`` (steps invariant to parameter scaling), the bound active set with
+clipped steps, and the ``ftol`` / ``xtol`` / stall tests; each problem stops on its own.
 
-An evaluation (:func:`_evaluate`) runs the per-point chain of the residuals phase by phase
-(:func:`_gauge_parts`), then the Jacobian, then the robust cost and the normal equations in
-scalar accumulators: the same floating-point operations as before, so the same numbers. On the
-LM problems of 60 recorded frames (870 problems, 8234 iterations at 160 points) an iteration
-took 15.9 us before and 9.9 us after (same run), ``x``, costs, iteration counts and
-convergence flags equal bit for bit.
-
-:func:`fit_batch` is the rest of the fit after the OpenCV calls: the starts of
-:func:`perception._fit._starts`, their costs, the start selection and both LM rounds (on each
-object's own points, without padding), the final residuals and canonical shapes, in one call
-instead of some 80 small NumPy operations per object. Its NumPy reference is
-:func:`perception._fit._fit_superellipses_numpy`.
-
-Numba compiles the kernels on first use and caches them next to this file, so only the first
-process after a change pays the compilation (a few seconds). The kernels call only functions
-of this module (a cached kernel is not recompiled when a callee in another module changes).
+Compiled on first use and cached next to this file (``python -m perception._warmup``). The
+kernels call only functions of this module (a cached kernel is not recompiled when a callee in
+another module changes).
 """
 
 from __future__ import annotations
@@ -34,7 +24,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["superellipse_lm", "fit_batch", "clean_points", "LOSS_CODES"]
+__all__ = ["fit_batch", "clean_points", "LOSS_CODES"]
 
 LOSS_CODES = {"linear": 0, "soft_l1": 1, "cauchy": 2, "huber": 3, "arctan": 4}
 _TINY = 1e-300
@@ -87,7 +77,8 @@ def _gauge_parts(x, pts, n_pts, W):
         v = (c * dy - s * dx) / b
         au, av = abs(u), abs(v)
         big = au >= av
-        # Max-scaled (see _fit._terms): N = m (1 + q^p)^(1/p), q = min / max <= 1.
+        # Max-scaled: N = m (1 + q^p)^(1/p), q = min / max <= 1, so the power never
+        # overflows and only the smaller coordinate needs one.
         m = max(au if big else av, _TINY)
         U[i], V[i], Mm[i] = u, v, m
         Q[i] = max((av if big else au) / m, _TINY)
@@ -143,10 +134,9 @@ def _cost_normal_equations(r, J, n_pts, loss, f_scale, A, g, w):
     """Robust cost ``0.5 f^2 sum rho`` of the residuals, and the IRLS normal equations
     ``J^T W J``, ``J^T W r`` (``W = rho'``, into ``w``) into ``A``, ``g``.
 
-    Every entry is summed point by point in the order of the reference
-    (``A[j, k] += (J[j] w) J[k]``), in scalar accumulators rather than in ``A``, a third of
-    the rows per loop (all 27 sums in one loop do not fit the registers): the same
-    floating-point operations, so the same numbers, at a third of the cost.
+    Every entry is summed point by point (``A[j, k] += (J[j] w) J[k]``), in scalar
+    accumulators rather than in ``A``, a third of the rows per loop (all 27 sums in one loop
+    do not fit the registers): a third of the cost of accumulating into ``A``.
     """
     inv = 1.0 / (f_scale * f_scale)
     total = 0.0
@@ -344,41 +334,8 @@ def _lm_one(
 
 
 @numba.njit(cache=True)
-def _lm_kernel(x0, pts, sw, loss, f_scale, max_iter, ftol, xtol, lam0, lo, hi, k_stall, s_tol):
-    n_prob = x0.shape[0]
-    m = pts.shape[1]
-    x_out = x0.copy()
-    cost_out = np.full(n_prob, np.inf)
-    conv = np.zeros(n_prob, np.bool_)
-    n_iter = np.zeros(n_prob, np.int64)
-    r = np.empty(m)
-    for p in range(n_prob):
-        cost_out[p], conv[p], n_iter[p] = _lm_one(
-            x_out[p],
-            pts[p],
-            sw[p],
-            m,
-            loss,
-            f_scale,
-            max_iter,
-            ftol,
-            xtol,
-            lam0,
-            lo,
-            hi,
-            k_stall,
-            s_tol,
-            r,
-        )
-    return x_out, cost_out, conv, n_iter
-
-
-@numba.njit(cache=True)
 def _rms_full_weight(r, sw, n_pts):
-    """``_fit._rms``: RMS of the residuals whose weight is full (all if none is).
-
-    Summed in order (``np.mean`` sums pairwise: a difference of round-off, which decides
-    only whether a second start runs when the RMS is within 1e-16 of ``accept_rms``)."""
+    """RMS of the residuals whose weight is full (all if none is)."""
     k = 0
     total = 0.0
     for i in range(n_pts):
@@ -406,8 +363,9 @@ def _eps_of(z):
 
 @numba.njit(cache=True)
 def _object_starts(pts, th_rect, area, eps_grid, neg_ratio_grid, tol_angle, out):
-    """``_fit._starts`` of one outline given its ``minAreaRect`` angle (radians) and hull
-    area: the start vectors into the rows of ``out`` (4, 6); returns ``(n, isotropic)``."""
+    """The starts of one outline (see :mod:`perception._fit`) given its ``minAreaRect``
+    angle (radians) and hull area: the start vectors into the rows of ``out`` (4, 6);
+    returns ``(n, isotropic)``."""
     n = pts.shape[0]
     cx = 0.0
     cy = 0.0
@@ -461,8 +419,8 @@ def _object_starts(pts, th_rect, area, eps_grid, neg_ratio_grid, tol_angle, out)
 
 @numba.njit(cache=True)
 def clean_points(raw, w, raw_off):
-    """``_fit._clean`` of every outline: the finite points and the square roots of their
-    clipped weights, packed, with the new offsets."""
+    """The finite points of every outline and the square roots of their weights clipped to
+    [0, 1], packed, with the new offsets."""
     n_obj = raw_off.shape[0] - 1
     pts = np.empty_like(raw)
     sw = np.empty(raw.shape[0])
@@ -549,7 +507,7 @@ def fit_batch(
             c = _robust_cost(r, o1 - o0, loss, f_scale)
             if np.isfinite(c):
                 cost0[4 * o + j] = c
-    # Start order (``_fit._start_order``): the best of each reading (isotropic, both in the
+    # Start order: the best of each reading (isotropic, both in the
     # first round), else by cost (stable), the first in the first round.
     round1 = np.empty(4 * n_obj, np.int64)
     later = np.empty(4 * n_obj, np.int64)
@@ -625,54 +583,3 @@ def fit_batch(
         shape[o, 3], shape[o, 4] = xo[0], xo[1]
         shape[o, 5] = (th + 0.5 * np.pi) % np.pi - 0.5 * np.pi
     return best_x, best_cost, best_ok, res, shape
-
-
-def superellipse_lm(
-    x0,
-    pts,
-    sw,
-    *,
-    loss="soft_l1",
-    f_scale=1.0,
-    max_iter=50,
-    ftol=1e-6,
-    xtol=1e-6,
-    lam0=1e-3,
-    bounds=None,
-    stall=None,
-):
-    """Robust LM of the superellipse outline fit, compiled; the arguments of ``batched_lm``.
-
-    Parameters
-    ----------
-    x0 : ndarray, shape (P, 6)
-    pts : ndarray, shape (P, m, 2)
-    sw : ndarray, shape (P, m)
-        Square-root weights (0 for padding).
-
-    Returns
-    -------
-    x, cost, converged, n_iter
-        As :func:`perception._lm.batched_lm`.
-    """
-    if loss not in LOSS_CODES:
-        raise ValueError(f"unknown loss {loss!r}")
-    n_par = 6
-    lo = np.full(n_par, -np.inf) if bounds is None else np.asarray(bounds[0], float)
-    hi = np.full(n_par, np.inf) if bounds is None else np.asarray(bounds[1], float)
-    k_stall, s_tol = (0, 0.0) if stall is None else (int(stall[0]), float(stall[1]))
-    return _lm_kernel(
-        np.ascontiguousarray(x0, dtype=float),
-        np.ascontiguousarray(pts, dtype=float),
-        np.ascontiguousarray(sw, dtype=float),
-        LOSS_CODES[loss],
-        float(f_scale),
-        int(max_iter),
-        float(ftol),
-        float(xtol),
-        float(lam0),
-        lo,
-        hi,
-        k_stall,
-        s_tol,
-    )

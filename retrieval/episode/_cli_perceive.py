@@ -1,7 +1,10 @@
 """``retrieval perceive``: render a generated shelf scene, run the pipeline, compare with truth.
 
-Also the simulator glue shared with ``benchmarks/bench_perception.py`` (this module and the
-benchmark are the only places where perception touches ``robots``).
+Also the simulator glue shared with ``benchmarks/bench_perception.py``. It lives in the top
+layer (it imports ``robots`` to render the scene and ``perception`` to perceive it). Only light
+package roots are imported here (``retrieval --help`` loads every subcommand's module):
+``perception.perceive`` loads its stages on first use, OpenCV is imported inside the functions
+that draw and encode the overlay.
 """
 
 from __future__ import annotations
@@ -9,27 +12,21 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
+
+import perception
+import robots
+from retrieval.errors import ValidationError
+from retrieval.files import atomic_path, write_atomic
+
 __all__ = [
     "register",
     "run",
-    "shelf_params",
     "observe_scene",
     "evaluate",
     "overlay_image",
     "write_json_atomic",
 ]
-
-ROI_MARGIN = 0.003  # keep the inner faces of the shelf walls out of the object points (m)
-
-
-def shelf_params(scene, **overrides):
-    """PerceptionParams whose region of interest is the scene's shelf interior."""
-    from perception._types import PerceptionParams
-
-    sh = scene.shelf
-    m = ROI_MARGIN
-    roi = ((sh.x_min + m, sh.y_min + m), (sh.x_max - m, sh.y_max - m))
-    return PerceptionParams(roi=roi, **overrides)
 
 
 def observe_scene(seed, n_objects=8, width=640, height=480, objects="mixed"):
@@ -43,8 +40,6 @@ def observe_scene(seed, n_objects=8, width=640, height=480, objects="mixed"):
     truth : list of robots.SceneObject
         Poses as read back from the simulator.
     """
-    import robots
-
     scene = robots.generate_scene(int(seed), n_objects=int(n_objects), objects=objects)
     with robots.Simulation(scene) as sim:
         obs = sim.observe(width=int(width), height=int(height))
@@ -68,13 +63,11 @@ def evaluate(result, truths, gate=0.02):
         ``matches`` (list of dicts with ``truth``, ``fit`` indices and the errors),
         ``missed`` (truth indices), ``spurious`` (fit indices).
     """
-    from perception._metrics import match_objects, object_errors
-
     fits = result.superellipses
-    pairs = match_objects(truths, fits, gate=gate)
+    pairs = perception.match_objects(truths, fits, gate=gate)
     matches = []
     for ti, fi in pairs:
-        e = object_errors(truths[ti], fits[fi])
+        e = perception.object_errors(truths[ti], fits[fi])
         e.update(truth=ti, fit=fi, flagged=result.objects[fi].quality.flagged)
         matches.append(e)
     got_t = {p[0] for p in pairs}
@@ -88,8 +81,7 @@ def evaluate(result, truths, gate=0.02):
 
 def overlay_image(depth, result, K, T, truths=()):
     """Depth image (grey) with fitted outlines (green, red if flagged) and truth (blue), BGR."""
-    import cv2
-    import numpy as np
+    import cv2  # heavy optional dependency (perception extra)
 
     d = np.asarray(depth, dtype=float)
     ok = np.isfinite(d)
@@ -120,15 +112,11 @@ def overlay_image(depth, result, K, T, truths=()):
 
 def write_json_atomic(path, data):
     """Write JSON to a temporary file in the same directory, then rename over ``path``."""
-    from retrieval.scenario import write_atomic
-
     write_atomic(path, json.dumps(data, indent=2))
 
 
 def _write_png_atomic(path, img):
-    import cv2
-
-    from retrieval.scenario import atomic_path
+    import cv2  # heavy optional dependency (perception extra)
 
     ok, buf = cv2.imencode(".png", img)
     if not ok:
@@ -159,12 +147,6 @@ def register(subparsers):
 
 
 def run(args):
-    import numpy as np
-
-    from perception._pipeline import perceive
-    from perception._synthetic import add_depth_noise
-    from retrieval.errors import ValidationError
-
     for name in ("noise", "dropout"):
         v = getattr(args, name)
         if not np.isfinite(v) or v < 0 or (name == "dropout" and v >= 1):
@@ -173,9 +155,11 @@ def run(args):
         if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
             raise ValidationError("output", path, "directory does not exist")
     scene, obs, truth = observe_scene(args.seed, args.n_objects, 640, 480, args.objects)
-    depth = add_depth_noise(obs.depth, args.noise, args.dropout, np.random.default_rng(args.seed))
+    depth = perception.add_depth_noise(
+        obs.depth, args.noise, args.dropout, np.random.default_rng(args.seed)
+    )
     K = obs.intrinsics
-    result = perceive(depth, K, obs.camera_pose, params=shelf_params(scene))
+    result = perception.perceive(depth, K, obs.camera_pose, params=perception.shelf_params(scene))
     truths = [t.footprint for t in truth]
     ev = evaluate(result, truths)
     out = {
