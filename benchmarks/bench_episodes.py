@@ -23,10 +23,15 @@ With ``--timing`` it measures throughput instead (issue 19):
 * the video's cost: frames rendered per second at 640x480 and 320x240, and one execution with
   and without recording.
 
+With ``--compare OLD NEW`` (two batch folders or ``episodes.jsonl`` files) it prints the
+per-seed identity check: success/failure, reason, contact count and first contact per seed, and
+every seed where they differ.
+
 Usage::
 
     .venv/bin/python benchmarks/bench_episodes.py --episodes 40 --workers 2 --out /tmp/bench_ep
     .venv/bin/python benchmarks/bench_episodes.py --timing --episodes 10 --repeat 3
+    .venv/bin/python benchmarks/bench_episodes.py --compare OLD_DIR NEW_DIR
 """
 
 from __future__ import annotations
@@ -70,7 +75,19 @@ def main(argv=None):
     ap.add_argument("--out", default="/tmp/bench_episodes")
     ap.add_argument("--timing", action="store_true", help="throughput instead (see above)")
     ap.add_argument("--repeat", type=int, default=3, help="--timing: CLI runs of the default")
+    ap.add_argument(
+        "--cli-seeds",
+        type=int,
+        default=0,
+        help="--timing: also run `retrieval episode --no-video --seed S` as processes for this"
+        " many seeds from --seed (per-stage medians over them)",
+    )
+    ap.add_argument("--no-warm", action="store_true", help="--timing: skip the warm worker")
+    ap.add_argument("--no-video-cost", action="store_true", help="--timing: skip the video cost")
+    ap.add_argument("--compare", nargs=2, metavar=("OLD", "NEW"), help="per-seed identity check")
     args = ap.parse_args(argv)
+    if args.compare:
+        return compare(*args.compare)
     if args.timing:
         return timing(args)
 
@@ -140,6 +157,57 @@ def main(argv=None):
     )
 
 
+# -- per-seed identity (--compare) -------------------------------------------------------------
+def _records(path):
+    p = Path(path)
+    p = p / "episodes.jsonl" if p.is_dir() else p
+    out = {}
+    for line in p.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            out[r["seed"]] = r
+    return out
+
+
+def _outcome(r):
+    ex = r.get("execution") or {}
+    cs = ex.get("contacts") or []
+    first = None
+    if cs:
+        c = cs[0]
+        first = (c.get("body_a"), c.get("link_a"), c.get("body_b"), c.get("step"))
+    pl = r.get("plan") or {}
+    return {
+        "success": bool(r.get("success")),
+        "reason": r.get("reason"),
+        "contacts": len(cs),
+        "first_contact": first,
+        "max_displacement_mm": round(1e3 * float(ex.get("max_displacement") or 0.0), 2),
+        # The plan, to tell execution differences from planning ones (the margin ladder's
+        # rungs have wall-clock limits, so a loaded machine can plan another path).
+        "plan": (r.get("safety_margin"), pl.get("n_poses"), round(pl.get("arc_length") or 0, 6)),
+    }
+
+
+def compare(old, new):
+    a, b = _records(old), _records(new)
+    seeds = sorted(set(a) & set(b))
+    same_outcome = same_contacts = same_plan = 0
+    for s in seeds:
+        oa, ob = _outcome(a[s]), _outcome(b[s])
+        so = (oa["success"], oa["reason"]) == (ob["success"], ob["reason"])
+        sc = oa["contacts"] == ob["contacts"]
+        sp = oa["plan"] == ob["plan"]
+        same_outcome += so
+        same_contacts += sc
+        same_plan += sp
+        if not (so and sc and oa["first_contact"] == ob["first_contact"]):
+            print(f"seed {s}{'' if sp else ' (another plan)'}: {oa} -> {ob}")
+    n = len(seeds)
+    print(f"{n} seeds in both: success/failure and reason identical {same_outcome}/{n},")
+    print(f"contact counts identical {same_contacts}/{n}; the same plan on {same_plan}/{n}")
+
+
 # -- throughput (--timing) -------------------------------------------------------------------
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -149,21 +217,44 @@ def _median(v):
     return float(np.median(v)) if v else float("nan")
 
 
-def _cli_runs(repeat, out):
-    walls = []
+def _cli_runs(repeat, out, seeds=(None,)):
+    import resource
+
+    walls, cpus, stages, stages_cpu = [], [], {}, {}
     for k in range(repeat):
-        cmd = [sys.executable, "-m", "retrieval", "episode", "--no-video", "--out", f"{out}/{k}"]
-        t0 = time.perf_counter()
-        subprocess.run(cmd, cwd=ROOT, check=False, capture_output=True)
-        walls.append(time.perf_counter() - t0)
-        rep = json.loads(Path(f"{out}/{k}/report.json").read_text())
-        t = rep["times"]
+        for seed in seeds:
+            d = f"{out}/{k}-{seed}"
+            cmd = [sys.executable, "-m", "retrieval", "episode", "--no-video", "--out", d]
+            cmd += [] if seed is None else ["--seed", str(seed)]
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            subprocess.run(cmd, cwd=ROOT, check=False, capture_output=True)
+            walls.append(time.perf_counter() - t0)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+            rep = json.loads(Path(f"{d}/report.json").read_text())
+            t = rep["times"]
+            for st, v in t.items():
+                stages.setdefault(st, []).append(v)
+            for st, v in (rep.get("times_cpu") or {}).items():
+                stages_cpu.setdefault(st, []).append(v)
+            print(
+                f"  run {k} {'default' if seed is None else f'seed {seed}'}: {walls[-1]:.2f} s"
+                f" wall, {cpus[-1]:.2f} s CPU ("
+                + ", ".join(f"{s} {v:.2f}" for s, v in t.items() if v is not None)
+                + ")"
+            )
+    what = "default scene" if seeds == (None,) else f"{len(seeds)} scenes"
+    print(
+        f"retrieval episode --no-video ({what}): median {_median(walls):.2f} s wall,"
+        f" {_median(cpus):.2f} s CPU per process"
+    )
+    print("  median stage times: " + ", ".join(f"{k} {_median(v):.2f}s" for k, v in stages.items()))
+    if stages_cpu:
         print(
-            f"  run {k}: {walls[-1]:.2f} s wall ("
-            + ", ".join(f"{s} {v:.2f}" for s, v in t.items() if v is not None)
-            + ")"
+            "  median stage CPU:   "
+            + ", ".join(f"{k} {_median(v):.2f}s" for k, v in stages_cpu.items())
         )
-    print(f"retrieval episode --no-video (default scene): median {_median(walls):.2f} s wall")
 
 
 def _warm_episodes(seeds, image_size):
@@ -172,15 +263,18 @@ def _warm_episodes(seeds, image_size):
 
     sim_mod.set_reuse(True)
     run_episode(seed=seeds[0], image_size=image_size)  # warm-up: imports, kernels, simulator
-    stages, rates, cpu_rates, totals = {}, [], [], []
+    stages, stages_cpu, rates, cpu_rates, totals, cpus = {}, {}, [], [], [], []
     for seed in seeds:
         c0 = time.process_time()
         t0 = time.perf_counter()
         d = run_episode(seed=seed, image_size=image_size).to_dict()
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         totals.append(wall)
+        cpus.append(cpu)
         for k, v in d["times"].items():
             stages.setdefault(k, []).append(v)
+        for k, v in (d.get("times_cpu") or {}).items():
+            stages_cpu.setdefault(k, []).append(v)
         ex = d.get("execution") or {}
         if ex.get("wall_time_s"):
             rates.append(ex["sim_time_s"] / ex["wall_time_s"])
@@ -191,8 +285,15 @@ def _warm_episodes(seeds, image_size):
             f" {d['reason'] or 'success'}, execute {d['times'].get('execute') or 0:.2f} s"
         )
     sim_mod.set_reuse(False)
-    print(f"warm worker, {len(seeds)} generated seeds: median {_median(totals):.2f} s per episode")
+    print(
+        f"warm worker, {len(seeds)} generated seeds: median {_median(totals):.2f} s wall,"
+        f" {_median(cpus):.2f} s CPU per episode"
+    )
     print("  median stage times: " + ", ".join(f"{k} {_median(v):.2f}s" for k, v in stages.items()))
+    print(
+        "  median stage CPU:   "
+        + ", ".join(f"{k} {_median(v):.2f}s" for k, v in stages_cpu.items())
+    )
     print(
         f"  execution: median {_median(rates):.1f}x real time per wall second,"
         f" {_median(cpu_rates):.1f}x per CPU second"
@@ -224,14 +325,18 @@ def _video_cost():
 
 
 def timing(args):
-    import tempfile
-
     sys.path.insert(0, str(ROOT))
-    with tempfile.TemporaryDirectory() as tmp:
-        _cli_runs(args.repeat, tmp)
     seeds = list(range(args.seed, args.seed + args.episodes))
-    _warm_episodes(seeds, tuple(args.image_size))
-    _video_cost()
+    # The processes' reports stay in OUT/timing (stage times, wall and CPU).
+    tmp = Path(args.out) / "timing"
+    tmp.mkdir(parents=True, exist_ok=True)
+    _cli_runs(args.repeat, tmp)
+    if args.cli_seeds:
+        _cli_runs(1, tmp, tuple(range(args.seed, args.seed + args.cli_seeds)))
+    if not args.no_warm:
+        _warm_episodes(seeds, tuple(args.image_size))
+    if not args.no_video_cost:
+        _video_cost()
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ Usage::
 
     .venv/bin/python benchmarks/profile_episode.py --tag after --py-spy
     .venv/bin/python benchmarks/profile_episode.py --seed 3 --video   # with the video's cost
+    .venv/bin/python benchmarks/profile_episode.py --tag after --cpu  # CPU time (loaded machine)
 
 Outputs go to ``benchmarks/profiles/``: ``episode_<scene>_<tag>.txt`` (the tables), ``.svg``
 (the flame graph) and, with ``--prof``, ``.prof`` (for snakeviz or pstats).
@@ -101,6 +102,12 @@ def main(argv=None):
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--py-spy", action="store_true", help="also write a py-spy flame graph")
     ap.add_argument("--prof", action="store_true", help="keep the raw cProfile file (.prof)")
+    ap.add_argument(
+        "--cpu",
+        action="store_true",
+        help="profile CPU time (time.process_time) instead of wall time: on a shared machine"
+        " it is what the code itself costs",
+    )
     args = ap.parse_args(argv)
 
     out = Path(args.out)
@@ -114,7 +121,8 @@ def main(argv=None):
         cli.append("--no-video")
 
     t0 = time.perf_counter()
-    prof = cProfile.Profile()
+    c0 = time.process_time()
+    prof = cProfile.Profile(time.process_time) if args.cpu else cProfile.Profile()
     prof.enable()
     from retrieval.cli import main as retrieval_main
 
@@ -123,6 +131,7 @@ def main(argv=None):
     finally:
         prof.disable()
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     if args.prof:
         prof.dump_stats(out / f"{name}.prof")
     stats = pstats.Stats(prof)
@@ -131,7 +140,10 @@ def main(argv=None):
     ex = report.get("execution") or {}
 
     lines = [f"# retrieval {' '.join(cli)}  (exit {code}; {'with' if args.video else 'no'} video)"]
-    lines.append(f"wall in process (imports, episode, report, figure): {wall:.2f} s")
+    lines.append(
+        f"wall in process (imports, episode, report, figure): {wall:.2f} s ({cpu:.2f} s CPU);"
+        f" the tables below are {'CPU' if args.cpu else 'wall'} time"
+    )
     stage = ", ".join(f"{k} {v:.2f}s" for k, v in times.items() if v is not None)
     lines.append(f"episode stages: {stage}")
     outside = wall - times.get("total", 0.0)
@@ -143,9 +155,10 @@ def main(argv=None):
         lines.append(
             f"execution: {sim_s:.2f} s simulated in {wall_s:.2f} s = {sim_s / wall_s:.1f}x real"
             f" time; {ex.get('n_waypoints')} waypoints, {steps} physics steps"
-            f" ({extra.get('coarse_steps', 0)} coarse) for {ex.get('n_steps')} steps of 1/240 s"
+            f" ({extra.get('coarse_steps', 0)} coarse) for {ex.get('n_steps')} steps of 1/240 s;"
+            f" {extra.get('kinematic_waypoints', 0)} kinematic waypoints"
         )
-    lines.append("\n## own time by kind (cProfile tottime)")
+    lines.append(f"\n## own {'CPU' if args.cpu else 'wall'} time by kind (cProfile tottime)")
     total = sum(v for _, v in _kind_table(stats)) or 1.0
     for k, v in _kind_table(stats):
         lines.append(f"{v:8.2f} s  {100 * v / total:5.1f}%  {k}")

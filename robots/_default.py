@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from retrieval.geometry import Superellipse
-from robots._scene import SceneObject, ShelfScene, ShelfSpec, load_scene
+from robots._scene import SceneObject, ShelfScene, ShelfSpec, load_scene, save_scene
 
 __all__ = ["PAPER_OBSTACLES", "DEFAULT_SCENE_PATH", "build_default_scene", "default_scene"]
 
@@ -82,7 +82,5 @@ def default_scene():
 
 
 if __name__ == "__main__":  # pragma: no cover - regeneration helper
-    from robots._scene import save_scene
-
     save_scene(build_default_scene(), DEFAULT_SCENE_PATH)
     print(DEFAULT_SCENE_PATH)

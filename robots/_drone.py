@@ -32,8 +32,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import minimum_filter1d, uniform_filter1d
 
 from retrieval.errors import ValidationError
+from retrieval.geometry import SQArray, Superquadric, gauge_local
+from retrieval.poses import densify, pose_rotations
 from robots._camera import PinholeCamera, ViewCamera, render
 from robots._mesh import superquadric_mesh
 from robots._video import VideoSpec, VideoWriter, draw_polyline, write_png
@@ -214,8 +217,6 @@ class ChaseCamera:
 
 def _smooth_min(x, w):
     """Running minimum, then running mean, both over ``w`` samples: shape of ``x`` (m,)."""
-    from scipy.ndimage import minimum_filter1d, uniform_filter1d
-
     return uniform_filter1d(minimum_filter1d(x, w, mode="nearest"), w, mode="nearest")
 
 
@@ -240,8 +241,6 @@ def _collision_vertices(sq):
 
     See the module docstring: grid support points with the equator, plus area samples.
     """
-    from retrieval.geometry import Superquadric
-
     grid, _ = superquadric_mesh(sq, n_lat=25, n_lon=48)
     local = Superquadric(sq.semi_axes, sq.eps1, sq.eps2)
     return np.vstack([grid, local.sample_boundary(_HULL_SAMPLES)])
@@ -260,8 +259,6 @@ def visual_mesh(sq, n=8):
     vertices, normals : ndarray, shape (6 (n + 1)^2, 3)
     indices : ndarray, shape (12 n^2, 3) of int, counter-clockwise seen from outside
     """
-    from retrieval.geometry import Superquadric, gauge_local
-
     g = np.linspace(-1.0, 1.0, n + 1)
     U, V = (a.reshape(-1) for a in np.meshgrid(g, g, indexing="ij"))
     one = np.ones_like(U)
@@ -330,7 +327,7 @@ def _draw_path_depth_tested(rgb, depth, cam, T, xyz, color=(230, 30, 30)):
     """Draw the polyline ``xyz`` (n, 3) into ``rgb`` (H, W, 3): thick where it is in front of
     the rendered scene, thin and pale where the scene hides it (``depth`` (H, W), metric z).
     """
-    import cv2
+    import cv2  # heavy optional dependency (perception extra)
 
     uv, z = cam.project(T, xyz)
     h, w = depth.shape
@@ -357,7 +354,7 @@ def _draw_path_depth_tested(rgb, depth, cam, T, xyz, color=(230, 30, 30)):
 
 def _hud(rgb, lines, alert=None):
     """Text lines in the top-left corner on a dark band; ``alert`` in red below them."""
-    import cv2
+    import cv2  # heavy optional dependency (perception extra)
 
     scale = max(0.4, rgb.shape[0] / 960)
     lh = int(22 * scale / 0.5)
@@ -398,7 +395,7 @@ class DroneSimulation:
         self.cid = None
 
     def __enter__(self):
-        import pybullet as p
+        import pybullet as p  # heavy optional dependency (sim extra)
 
         self._p = p
         self.cid = p.connect(p.DIRECT)
@@ -494,9 +491,6 @@ class DroneSimulation:
 
     def _out_of_bounds(self, D):
         """Per pose: does the body reach outside the workspace box? Shape (m,) bool."""
-        from retrieval.geometry import SQArray
-        from retrieval.validation import pose_rotations
-
         n = len(D)
         # The body's extent along each box axis (closed-form support function; the body is
         # centrally symmetric), as in retrieval.validation.check_path.
@@ -560,8 +554,6 @@ class DroneSimulation:
         -------
         FlightReport
         """
-        from retrieval.validation import densify
-
         P = np.asarray(poses, float)
         if P.ndim != 2 or P.shape[1] != 7 or len(P) < 1 or not np.all(np.isfinite(P)):
             raise ValidationError("poses", f"shape {P.shape}", "expected finite (n >= 1, 7) rows")
@@ -601,8 +593,6 @@ class DroneSimulation:
                 with self.parked():
                     views = cam.views(D[:, :3], robot.bounding_radius, self.raycast)
             path_xyz = densify(P, 3, max_step=4 * max_step, max_angle=np.pi)[:, :3]
-            from retrieval.validation import pose_rotations
-
             # Tilt: the angle of the body's shortest axis from the vertical (a flat drone
             # on its edge in a narrow gap: 90 degrees).
             short = int(np.argmin(robot.axes))

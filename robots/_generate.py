@@ -17,11 +17,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from retrieval.errors import ValidationError
-from retrieval.geometry import Superellipse, pairwise_distances
+from retrieval.geometry import Superellipse, distances, pairwise_distances
+from robots._mesh import (
+    BLOB_IDS,
+    MESH_KINDS,
+    bounding_superellipse,
+    footprint_ring,
+    mesh_extent,
+    mesh_footprint,
+)
 from robots._scene import SceneObject, ShelfScene, ShelfSpec
-from robots._world import BOX_EPS
+from robots._world import BOX_EPS, build_object, build_shelf, mesh_rest_quat, object_color
 
 __all__ = [
     "ExitCheck",
@@ -61,8 +72,6 @@ class ExitCheck:
 
 def check_exit(scene, margin=0.0005, resolution=0.001):
     """Flood-fill exit check for the target's inscribed disk (see the module docstring)."""
-    from scipy import ndimage
-
     t = scene.target_object.footprint
     r = min(t.a, t.b) + float(margin)
     rr = r + resolution / 2
@@ -100,10 +109,6 @@ def clearance_field(shapes, points, spacing=2e-4, upper=np.inf):
     Distances beyond ``upper`` come back as ``inf`` (faster queries when only a threshold
     matters).
     """
-    from scipy.spatial import cKDTree
-
-    from robots._mesh import footprint_ring
-
     pts = np.asarray(points, float)
     if not shapes:
         return np.full(len(pts), np.inf)
@@ -153,8 +158,6 @@ def _inside(shape, shelf, gap):
 def _min_gap(shape, others):
     if not others:
         return np.inf
-    from retrieval.geometry import distances
-
     res = distances([shape] * len(others), others)
     return float(np.min(res.distance))
 
@@ -162,10 +165,7 @@ def _min_gap(shape, others):
 def settle_scene(scene, duration=0.5, time_step=1 / 240):
     """Let the objects settle under gravity in PyBullet (no arm); returns the settled scene
     and the largest displacement (m) any object made."""
-    import pybullet as p
-    from scipy.spatial.transform import Rotation
-
-    from robots._world import build_object, build_shelf, object_color
+    import pybullet as p  # heavy optional dependency (sim extra)
 
     cid = p.connect(p.DIRECT)
     try:
@@ -219,9 +219,6 @@ _MESH_EXTENT_KIND = {"jenga": (0.09, 0.13)}
 
 def _draw_mesh(rng_m):
     """A mesh name and scale for one neighbour (from the mesh stream ``rng_m``)."""
-    from robots._mesh import BLOB_IDS, MESH_KINDS, mesh_extent
-    from robots._world import mesh_rest_quat
-
     kind = MESH_KINDS[int(rng_m.integers(len(MESH_KINDS)))]
     mesh = f"blob/{int(rng_m.choice(BLOB_IDS)):03d}" if kind == "blob" else kind
     rest = mesh_rest_quat(mesh)
@@ -234,10 +231,6 @@ def _mesh_at(name, mesh, scale, rest, centre, theta, z_board):
     """The mesh object whose bounding superellipse at rest (body at the origin, yaw 0),
     turned by ``theta`` and moved to ``centre``, is where the drawn shape was; resting 1 mm
     above the board (it settles onto it)."""
-    from scipy.spatial.transform import Rotation
-
-    from robots._mesh import bounding_superellipse, mesh_footprint
-
     polys, (z_low, _) = mesh_footprint(mesh, scale, (0.0, 0.0, 0.0), rest)
     e0 = bounding_superellipse(polys)
     yaw = float(theta) - e0.theta

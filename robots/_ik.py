@@ -200,6 +200,38 @@ class ArmKinematics:
         _, _, pos, R = self._chain(q, link)
         return pos, R
 
+    def frames(self, Q):
+        """World frames of the seven joint links for many joint vectors at once.
+
+        Parameters
+        ----------
+        Q : array-like, shape (n, 7)
+
+        Returns
+        -------
+        origins : ndarray, shape (n, 7, 3)
+            Origin of link ``j`` (the URDF link frame, ``getLinkState(...)[4]``).
+        rotations : ndarray, shape (n, 7, 3, 3)
+        """
+        Q = np.asarray(Q, float).reshape(-1, N_ARM)
+        n = len(Q)
+        R = np.broadcast_to(self.base_R, (n, 3, 3))
+        pos = np.broadcast_to(self.base_p, (n, 3))
+        origins = np.empty((n, N_ARM, 3))
+        rotations = np.empty((n, N_ARM, 3, 3))
+        c, s = np.cos(Q), np.sin(Q)
+        for j in range(N_ARM):
+            pos = pos + R @ self.offset_p[j]
+            B = R @ self.offset_R[j]
+            R = np.empty_like(B)
+            # B @ Rz(q_j), by columns.
+            R[:, :, 0] = c[:, j, None] * B[:, :, 0] + s[:, j, None] * B[:, :, 1]
+            R[:, :, 1] = c[:, j, None] * B[:, :, 1] - s[:, j, None] * B[:, :, 0]
+            R[:, :, 2] = B[:, :, 2]
+            origins[:, j] = pos
+            rotations[:, j] = R
+        return origins, rotations
+
     def fk_jacobian(self, q, link=TCP_LINK):
         """Position (3,), rotation (3, 3) and geometric Jacobian (6, 7) of ``link``.
 
@@ -256,7 +288,7 @@ class IKSolver:
     """
 
     def __init__(self, base_position, base_orientation, pos_tol=1e-4, ang_tol=8.7e-4):
-        import pybullet as p
+        import pybullet as p  # heavy optional dependency (sim extra)
 
         self._p = p
         self.cid = p.connect(p.DIRECT)

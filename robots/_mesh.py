@@ -10,8 +10,13 @@ spaced directions) leave gaps on the flat sides; the union of both keeps the err
 
 from __future__ import annotations
 
-import numpy as np
+import os
 
+import numpy as np
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
+
+from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse, Superquadric
 
 __all__ = [
@@ -161,8 +166,6 @@ _AXIS_SCALE = {"jenga": (0.15, 0.05, 0.03)}
 
 def mesh_kind(mesh):
     """The kind (one of :data:`MESH_KINDS`) of a mesh name: ``"duck"``, ``"blob/123"``..."""
-    from retrieval.errors import ValidationError
-
     if not isinstance(mesh, str):
         raise ValidationError("mesh", mesh, f"expected one of {MESH_KINDS} or 'blob/NNN'")
     if mesh in _MESH_FILES:
@@ -175,9 +178,7 @@ def mesh_kind(mesh):
 
 def mesh_file(mesh):
     """Path of a mesh's OBJ file in ``pybullet_data``."""
-    import os
-
-    import pybullet_data
+    import pybullet_data  # optional (sim extra): mesh files only
 
     kind = mesh_kind(mesh)
     rel = _MESH_FILES.get(mesh)
@@ -237,8 +238,6 @@ def mesh_frame(mesh):
     """
     if mesh in _PARTS_CACHE:
         return _PARTS_CACHE[mesh]
-    from scipy.spatial import ConvexHull
-
     raw = _read_obj_parts(mesh_file(mesh))
     k = np.asarray(_AXIS_SCALE.get(mesh_kind(mesh), (1.0, 1.0, 1.0)), float)
     roll = _UPRIGHT_ROLL.get(mesh_kind(mesh), 0.0)
@@ -271,8 +270,6 @@ def mesh_extent(mesh, quat=(0.0, 0.0, 0.0, 1.0)):
 
     The extent is the larger side of the footprint's axis-aligned box.
     """
-    from scipy.spatial.transform import Rotation
-
     parts, *_ = mesh_frame(mesh)
     v = np.concatenate(parts) @ Rotation.from_quat(quat).as_matrix().T
     return float(np.max(v[:, :2].max(0) - v[:, :2].min(0)))
@@ -280,8 +277,6 @@ def mesh_extent(mesh, quat=(0.0, 0.0, 0.0, 1.0)):
 
 def mesh_world_parts(mesh, scale, position, quat):
     """World vertices of each part of a mesh object, list of (n_i, 3) arrays."""
-    from scipy.spatial.transform import Rotation
-
     parts, *_ = mesh_frame(mesh)
     R = Rotation.from_quat(quat).as_matrix()
     t = np.asarray(position, float)
@@ -298,7 +293,7 @@ def mesh_footprint(mesh, scale, position, quat):
     z_range : tuple of float
         Lowest and highest vertex (world z).
     """
-    from perception._enclose import hull_points
+    from perception._enclose import hull_points  # pulls numba (0.8 s at import)
 
     world = mesh_world_parts(mesh, scale, position, quat)
     polys = []
@@ -313,6 +308,6 @@ def mesh_footprint(mesh, scale, position, quat):
 def bounding_superellipse(polygons):
     """The smallest candidate superellipse containing a footprint's polygons
     (:func:`perception._enclose.enclose`)."""
-    from perception._enclose import enclose, hull_points
+    from perception._enclose import enclose, hull_points  # pulls numba (0.8 s at import)
 
     return enclose(hull_points(np.concatenate(polygons)), n_angles=36)

@@ -15,9 +15,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from retrieval.errors import ValidationError
+from retrieval.files import read_mapping, write_mapping
 from retrieval.geometry import Superellipse, sq_from_dict
+from retrieval.scenario import Scenario
+from robots._mesh import bounding_superellipse, mesh_footprint, mesh_kind
 from robots._urdf import CUP_RADIUS, TOOL_LENGTH
 
 # Carrying lift of the target above the board (m); Simulation.execute_se2_path's default.
@@ -97,8 +101,6 @@ class SceneObject:
         if self.kind not in OBJECT_KINDS:
             raise ValidationError(f"{self.name}.kind", self.kind, f"expected one of {OBJECT_KINDS}")
         if self.kind == "mesh":
-            from robots._mesh import mesh_kind
-
             mesh_kind(self.mesh)
             object.__setattr__(self, "scale", _positive(f"{self.name}.scale", self.scale))
             pose = np.asarray(self.pose3d if self.pose3d is not None else [], float).ravel()
@@ -120,8 +122,6 @@ class SceneObject:
     @classmethod
     def from_mesh(cls, name, mesh, scale, position, quat):
         """A mesh object at a body pose: its bounding superellipse and height computed."""
-        from robots._mesh import bounding_superellipse, mesh_footprint
-
         polys, (z0, z1) = mesh_footprint(mesh, scale, position, quat)
         pose = (*(float(v) for v in position), *(float(v) for v in quat))
         return cls(str(name), bounding_superellipse(polys), z1 - z0, "mesh", str(mesh), scale, pose)
@@ -131,8 +131,6 @@ class SceneObject:
         """``[x, y, theta]`` of the footprint, shape (3,); of the body for a mesh (its
         centroid and the yaw of its orientation, ZYX), as the simulator reports it."""
         if self.kind == "mesh":
-            from scipy.spatial.transform import Rotation
-
             yaw = Rotation.from_quat(self.pose3d[3:]).as_euler("ZYX")[0]
             return np.array([self.pose3d[0], self.pose3d[1], yaw])
         f = self.footprint
@@ -142,8 +140,6 @@ class SceneObject:
         """The object moved in the plane to the pose ``[x, y, theta]`` (see :attr:`pose`); a
         mesh keeps its height and tilt and turns about the vertical by the yaw difference."""
         if self.kind == "mesh":
-            from scipy.spatial.transform import Rotation
-
             yaw0 = self.pose[2]
             r = Rotation.from_euler("z", float(theta) - yaw0) * Rotation.from_quat(self.pose3d[3:])
             return self.with_pose3d((x, y, self.pose3d[2]), r.as_quat())
@@ -167,8 +163,6 @@ class SceneObject:
         list of ndarray, each shape (k_i, 2)
         """
         if self.kind == "mesh":
-            from robots._mesh import mesh_footprint
-
             return mesh_footprint(self.mesh, self.scale, self.pose3d[:3], self.pose3d[3:])[0]
         f = self.footprint
         if self.kind == "box":
@@ -416,8 +410,6 @@ class ShelfScene:
         the other footprints in scene order. ``meta["robots"]`` carries what the 2D problem
         lacks (shelf, names, heights, kinds, seed) so :meth:`from_scenario` restores the scene.
         """
-        from retrieval.scenario import Scenario
-
         lo, hi = self.workspace()
         t = self.target_object
         f = t.footprint
@@ -566,8 +558,6 @@ class ShelfScene:
 
 def save_scene(scene, path):
     """Write ``scene`` as JSON (or YAML for ``.yaml``/``.yml``), atomically."""
-    from retrieval.scenario import write_mapping
-
     write_mapping(path, scene.to_dict())
 
 
@@ -576,7 +566,5 @@ def load_scene(path):
     path = Path(path)
     if not path.exists():
         raise ValidationError("path", str(path), "no such scene file")
-    from retrieval.scenario import read_mapping
-
     d = read_mapping(path, "path")
     return ShelfScene.from_dict(d)

@@ -11,11 +11,19 @@ and put back): the paper's top-down view works while the ceiling still blocks th
 
 Execution speed (issue 19; what is checked per step is unchanged):
 
-* the physics steps at ``time_step`` (1/240 s) wherever anything can touch or move, and merges
-  two steps into one only where nothing can: no mover within ``COARSE_CLEARANCE`` of anything,
-  no contact, every other object at rest (see ``COARSE_FACTOR``). The arm's motor gain is scaled
-  to the step (:func:`motor_gain`); simulated time, waypoint timing and video frames stay on the
-  1/240 s grid. ``Simulation(coarse=False)`` steps at 1/240 s throughout, as before;
+* the physics steps at ``time_step`` (1/240 s) wherever anything can touch or move, and can
+  merge ``COARSE_FACTOR`` steps into one only where nothing can: no mover within
+  ``COARSE_CLEARANCE`` of anything, no contact, every other object at rest. The arm's motor
+  gain is scaled to the step (:func:`motor_gain`); simulated time, waypoint timing and video
+  frames stay on the 1/240 s grid. ``COARSE_FACTOR`` is 1 now (see there): the kinematic
+  waypoints below do that work; ``Simulation(coarse=False)`` steps at 1/240 s throughout;
+* where, in addition, no point of the arm or the held object can come within
+  ``COARSE_CLEARANCE`` of anything during the move to the next waypoint (a bound from the joint
+  angles, :meth:`Simulation._waypoint_moves`) nor within ``KINEMATIC_LEAD_TIME`` of carrying
+  of it, the waypoint is *kinematic*: arm and held object are placed, the resting world is not
+  stepped, the waypoint's simulated time passes and its state is sampled like any other (see
+  ``KINEMATIC``). Free carrying motion, most of a path, costs a few PyBullet calls per
+  waypoint instead of ten physics steps;
 * the closest-point queries of every step run only for the pairs whose axis-aligned boxes are
   within the query distance (the box gap bounds the distance from below, so a skipped pair had
   no point to report), and per arm link rather than for the whole arm; the solver's contacts
@@ -47,6 +55,8 @@ import collections
 import contextlib
 import hashlib
 import json
+import pkgutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -54,8 +64,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from retrieval.errors import ValidationError
-from retrieval.geometry import wrap_angle
-from robots._camera import PinholeCamera, ViewCamera, render
+from retrieval.files import write_atomic
+from retrieval.geometry import pairwise_distances, wrap_angle
+from retrieval.poses import densify
+from robots._camera import PinholeCamera, ViewCamera, look_at_pose, render
 from robots._ik import (
     CAMERA_LINK,
     REST_POSE,
@@ -66,9 +78,16 @@ from robots._ik import (
 )
 from robots._report import ExecutionReport, Observation
 from robots._scene import CARRY_LIFT
-from robots._urdf import JOINT_LOWER, JOINT_UPPER
+from robots._urdf import JOINT_LOWER, JOINT_UPPER, URDF_PATH
 from robots._video import VideoSpec, VideoWriter, draw_polyline, write_png
-from robots._world import arm_base_pose, build_object, build_shelf, load_arm, object_color
+from robots._world import (
+    ARM_BASE_OFFSET,
+    arm_base_pose,
+    build_object,
+    build_shelf,
+    load_arm,
+    object_color,
+)
 
 __all__ = [
     "Observation",
@@ -94,9 +113,35 @@ DISPLACEMENT_TOL = 1e-3
 # 0.42 mm, so a mover reaches COARSE_CLEARANCE only after fine-checked steps. The rest test
 # keeps a rocking object (batch seed 1's mesh ball, 2e-3 m/s after the set-up) at the fine step
 # until it has stopped; stepped at 1/120 s while rocking, it tipped onto another face and rolled
-# 14 mm.
-COARSE_FACTOR = 2
+# 14 mm. Set to 1 since the kinematic waypoints below (which take free motion off the physics
+# altogether): at 2, batch seed 91 failed with a resting blob mesh sliding 28 mm without any
+# contact (0.02 mm at 1); 1 costs the default episode 0.2 s of CPU. Every physics step of an
+# execution is then the 1/240 s step of before issue 19.
+COARSE_FACTOR = 1
 COARSE_CLEARANCE = 0.002
+# Kinematic waypoints: where the coarse step would be allowed and, in addition, every point of
+# the arm and the held object stays farther than COARSE_CLEARANCE from everything over the
+# move to the next waypoint (bounded from the joint angles per link: its origin's displacement
+# plus its rotation times its reach, exact for the two end poses; KINEMATIC_SLACK times it for
+# the motion between them; against the board only the vertical bound counts for a mover above
+# it, the held object being carried 3 mm over it), the world is not stepped at all: arm and
+# held object are put at the waypoint (joint velocities those of the move, so the physics
+# resumes in motion), the other objects, at rest, stay where they are, and the waypoint's
+# simulated time passes. Nothing can touch there by construction; every waypoint is still
+# sampled (clearances, contacts, the rest test), and the physics takes over at least
+# COARSE_CLEARANCE plus one move before anything could touch. ``KINEMATIC = False`` or
+# ``Simulation(coarse=False)`` turns it off (measured: 2-10x less execution time, same first
+# contacts; tests/test_sim_throughput.py).
+KINEMATIC = True
+KINEMATIC_SLACK = 1.5
+# The physics takes over at least this long (at the carrying speed) before anything could
+# come within COARSE_CLEARANCE, so that the motors' lag behind the commands, which a kinematic
+# waypoint does not have, has formed again: driven into a neighbour at 0.1 m/s, the first
+# contact came one 1/240 s step early with no lead and 3 mm of it, and at the step of
+# the 1/240 s reference from 6 mm on. The lead (5 mm at 0.05 m/s) also covers that lag where
+# the physics hands over to a kinematic waypoint: the arm is placed from where it lagged
+# (0.3 mm behind at 0.05 m/s, 1 mm at 0.1), a move the joint-angle bound does not count.
+KINEMATIC_LEAD_TIME = 0.1
 # "Moving": an object's box centre more than REST_DISPLACEMENT (m) from where it was REST_WINDOW
 # seconds before. Resting bodies in PyBullet jitter (instantaneous speeds up to 1e-3 m/s are
 # common, a standing domino buzzes at 6e-4 m/s throughout) but go nowhere: their net motion is
@@ -149,8 +194,9 @@ class Simulation:
     time_step : float
         Physics step (s).
     coarse : bool
-        Merge steps in pairs during an execution where nothing can touch or move (see
-        ``COARSE_FACTOR``); False steps at ``time_step`` throughout, as before issue 19.
+        Take the execution's shortcuts where nothing can touch or move: kinematic waypoints
+        (``KINEMATIC``) and merged steps (``COARSE_FACTOR``, 1 by default); False steps at
+        ``time_step`` throughout, as before issue 19.
     """
 
     def __init__(self, scene, *, gui=False, renderer="tiny", time_step=1 / 240, coarse=True):
@@ -172,7 +218,7 @@ class Simulation:
 
     # -- lifecycle --------------------------------------------------------------------------
     def __enter__(self):
-        import pybullet as p
+        import pybullet as p  # heavy optional dependency (sim extra)
 
         self._p = p
         self.cid = p.connect(p.GUI if self.gui else p.DIRECT)
@@ -227,8 +273,6 @@ class Simulation:
         self.renderer_used = "tiny"
         if self.renderer == "egl":
             with contextlib.suppress(Exception):
-                import pkgutil
-
                 egl = pkgutil.get_loader("eglRenderer")
                 pid = p.loadPlugin(egl.get_filename(), "_eglRendererPlugin", physicsClientId=cid)
                 if pid >= 0:
@@ -243,8 +287,6 @@ class Simulation:
         p.setTimeStep(self.time_step, physicsClientId=cid)
         p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=cid)
         self.shelf_ids = build_shelf(p, cid, sc.shelf)
-        import tempfile
-
         self._mesh_dir = tempfile.TemporaryDirectory(prefix="robots-meshes-")
         self.bodies = {}
         for i, o in enumerate(sc.objects):
@@ -292,8 +334,6 @@ class Simulation:
         The paper's fitted scene has three such pairs; left colliding, the solver would push
         them centimetres apart in the first step. Returns the name pairs.
         """
-        from retrieval.geometry import pairwise_distances
-
         objs = self.scene.objects
         if len(objs) < 2:
             return []
@@ -408,8 +448,6 @@ class Simulation:
 
     def _search_observation_q(self, max_height=None, tol=0.01):
         key = (self.scene.shelf, max_height, tol)
-        from robots._camera import look_at_pose
-
         sh = self.scene.shelf
         cx, cy = sh.center
         aim = (cx, cy, sh.z_board)
@@ -614,8 +652,6 @@ class Simulation:
         -------
         ExecutionReport
         """
-        from retrieval.validation import densify
-
         P = np.asarray(poses, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or len(P) < 1 or not np.all(np.isfinite(P)):
             raise ValidationError("poses", f"shape {P.shape}", "expected finite (n >= 1, 3) rows")
@@ -722,6 +758,11 @@ class Simulation:
         t0_sim = self.time
         n0 = self.n_steps
         monitor = _ContactMonitor(self, target, others)
+        kinematic = self.coarse and KINEMATIC
+        if kinematic:
+            moves, moves_z = self._waypoint_moves(r0.q, ik_res, ik_jumps, joint_jump_bound, target)
+        still = (np.zeros(N_ARM), np.zeros(N_ARM))
+        lead = KINEMATIC_LEAD_TIME * float(speed)
 
         def record(k, h):
             # Sample the step just taken (length h); True when the next may be coarse.
@@ -763,7 +804,16 @@ class Simulation:
         joints = list(range(N_ARM))
         forces = [MOTOR_FORCE] * N_ARM
         dt = self.time_step
-        step_state = {"m": 1, "q": None, "coarse_ok": False, "physics_steps": 0, "coarse": 0}
+        step_state = {
+            "m": 1,
+            "q": None,
+            "coarse_ok": False,
+            "physics_steps": 0,
+            "coarse": 0,
+            "kinematic": 0,
+            "q_prev": np.asarray(r0.q, float),
+            "rel": None,
+        }
 
         def command(q, m):
             # Motor targets, with the gain for a step of m * dt (one call for all joints).
@@ -778,12 +828,62 @@ class Simulation:
             )
             step_state["q"] = q
 
-        def advance(n, k):
+        def place(q, secs):
+            # A kinematic waypoint: the arm at q moving as it moved to it, the held object
+            # where the grasp holds it relative to the tool (as it was when the physics
+            # stopped), with the matching velocity.
+            st = step_state
+            if st["rel"] is None:
+                ls = p.getLinkState(self.arm, TCP_LINK, physicsClientId=cid)
+                pos_t, quat_t = p.getBasePositionAndOrientation(target, physicsClientId=cid)
+                inv = p.invertTransform(ls[4], ls[5])
+                st["rel"] = p.multiplyTransforms(*inv, pos_t, quat_t)
+                st["obj"] = (np.array(pos_t), Rotation.from_quat(quat_t))
+            qd = (np.asarray(q, float) - st["q_prev"]) / secs
+            p.resetJointStatesMultiDof(
+                self.arm,
+                joints,
+                targetValues=[[v] for v in q],
+                targetVelocities=[[float(v)] for v in qd],
+                physicsClientId=cid,
+            )
+            ls = p.getLinkState(
+                self.arm, TCP_LINK, computeForwardKinematics=True, physicsClientId=cid
+            )
+            pos_o, quat_o = p.multiplyTransforms(ls[4], ls[5], *st["rel"])
+            p.resetBasePositionAndOrientation(target, pos_o, quat_o, physicsClientId=cid)
+            x0, r0_ = st["obj"]
+            r1 = Rotation.from_quat(quat_o)
+            p.resetBaseVelocity(
+                target,
+                ((np.array(pos_o) - x0) / secs).tolist(),
+                ((r1 * r0_.inv()).as_rotvec() / secs).tolist(),
+                physicsClientId=cid,
+            )
+            st["obj"] = (np.array(pos_o), r1)
+
+        def advance(n, k, move=None):
             # n steps of dt: each physics step covers one or COARSE_FACTOR of them, then its
-            # contact sample, then a video frame for every 1/fps of simulated time passed.
+            # contact sample, then a video frame for every 1/fps of simulated time passed. Or,
+            # where everything stays clear over the move (see KINEMATIC), no physics at all.
             nonlocal local_step
             st = step_state
             left = int(n)
+            if move is not None and st["coarse_ok"] and monitor.kinematic_ok(*move, lead):
+                place(st["q"], left * dt)
+                for _ in range(left):
+                    self.time += dt
+                self.n_steps += left
+                st["kinematic"] += 1
+                before = local_step
+                local_step += left
+                st["coarse_ok"] = record(k, left * dt)
+                if frame_every:
+                    for _ in range(local_step // frame_every - before // frame_every):
+                        frame()
+                left = 0
+            elif st["rel"] is not None:
+                st["rel"] = None  # the physics holds the object again
             while left > 0:
                 m = COARSE_FACTOR if (st["coarse_ok"] and left >= COARSE_FACTOR) else 1
                 if m != st["m"]:
@@ -823,7 +923,8 @@ class Simulation:
                 jump_max = max(jump_max, jump)
                 limit_margin = min(limit_margin, float(np.min(np.r_[r.q - lower, upper - r.q])))
                 command(r.q.tolist(), step_state["m"])
-                advance(int(n_sub[k - 1]), k)
+                advance(int(n_sub[k - 1]), k, (moves[k - 1], moves_z[k - 1]) if kinematic else None)
+                step_state["q_prev"] = r.q
                 # Raw poses now, errors at the end (vectorized).
                 ls = p.getLinkState(
                     self.arm, TCP_LINK, computeForwardKinematics=True, physicsClientId=cid
@@ -833,7 +934,9 @@ class Simulation:
                 pos_t, quat_t = p.getBasePositionAndOrientation(target, physicsClientId=cid)
                 obj_pose.append((*pos_t, *quat_t))
             # Hold still, then measure what moved.
-            advance(int(round(settle_time / self.time_step)), len(D) - 1)
+            advance(
+                int(round(settle_time / self.time_step)), len(D) - 1, still if kinematic else None
+            )
             if frame is not None:
                 frame()
         except BaseException:
@@ -903,10 +1006,60 @@ class Simulation:
                 # n_steps counts steps of time_step (simulated time); these the solver's calls.
                 "physics_steps": int(step_state["physics_steps"]),
                 "coarse_steps": int(step_state["coarse"]),
+                "kinematic_waypoints": int(step_state["kinematic"]),
                 "closest_point_queries": int(monitor.n_queries),
                 "ik_fallbacks": int(self.ik.n_fallbacks - ik_fallbacks0),
             },
         )
+
+    def _waypoint_moves(self, q0, ik_res, ik_jumps, jump_bound, target):
+        """Bounds (m) on how far the points of each moving link travel from the last accepted
+        waypoint (the grasp for the first) to each waypoint of ``ik_res``.
+
+        A rigid link whose origin moves by ``dO`` and turns from ``R`` to ``R'`` moves none of
+        its points ``r`` (link frame) farther than ``|dO| + theta |r|`` (``theta`` the angle
+        of ``R^T R'``), and none of them vertically farther than
+        ``|dO_z| + |(R' - R)^T e_z| |r|``; ``|r|`` is bounded by ``rho``, the farthest corner
+        of the link's box from its origin, measured once here (the held object counts as part
+        of the last link, as do the fixed tool links).
+
+        Returns
+        -------
+        move, move_z : ndarray, shape (n, 7)
+            Per waypoint and joint link: the bound on any displacement and on the vertical one.
+        """
+        p, cid = self._p, self.cid
+        rho = np.zeros(N_ARM)
+        origin = np.array(
+            [p.getLinkState(self.arm, j, physicsClientId=cid)[4] for j in range(N_ARM)]
+        )
+        boxes = [
+            (min(j, N_ARM - 1), p.getAABB(self.arm, j, physicsClientId=cid))
+            for j in self.arm_links
+            if j >= 0
+        ]
+        boxes.append((N_ARM - 1, p.getAABB(target, physicsClientId=cid)))
+        for f, (lo, hi) in boxes:
+            corners = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(3, -1).T
+            rho[f] = max(rho[f], float(np.linalg.norm(corners - origin[f], axis=1).max()))
+        Q = np.array([q0] + [r.q for r in ik_res], float)
+        prev = np.zeros(len(Q), int)
+        last = 0
+        for k, r in enumerate(ik_res, start=1):
+            prev[k] = last
+            if r.ok and ik_jumps[k - 1] <= jump_bound:
+                last = k
+        O, R = self.ik.kin.frames(Q)
+        Op, Rp = O[prev], R[prev]
+        # trace(Ra^T Rb) = 1 + 2 cos(theta)
+        cos_t = 0.5 * (np.einsum("nfij,nfij->nf", Rp, R) - 1.0)
+        theta = np.arccos(np.clip(cos_t, -1.0, 1.0))
+        move = np.linalg.norm(O - Op, axis=-1) + theta * rho
+        move_z = (
+            np.abs(O[..., 2] - Op[..., 2])
+            + np.linalg.norm(R[..., 2, :] - Rp[..., 2, :], axis=-1) * rho
+        )
+        return move[1:], move_z[1:]
 
     def _abort_report(self, code, msg, start_objects, t_wall):
         op = self.object_pose(self.scene.target)
@@ -988,6 +1141,17 @@ class _ContactMonitor:
                 self.lo[i], self.hi[i] = lo, hi
         self.obj_idx = [i for i in range(n) if not self.is_shelf[i]]
         self.arm_links = list(sim.arm_links)
+        # Movers (arm links, then the held object) by the joint link that carries them (-1:
+        # the fixed base), for the kinematic test; the horizontal slabs among the others
+        # (+1: movers above the board, -1: below the ceiling).
+        self.mover_frame = np.array([min(j, N_ARM - 1) for j in self.arm_links] + [N_ARM - 1])
+        self.slabs = [
+            (i, {"shelf/board": 1, "shelf/ceiling": -1}[self.names[i]])
+            for i in range(n)
+            if self.names[i] in ("shelf/board", "shelf/ceiling")
+        ]
+        self.dist = np.full((len(self.arm_links) + 1, n), np.inf)
+        self.M = None
         self.n_samples = 0
         self.n_queries = 0
         self.t = 0.0
@@ -1012,6 +1176,7 @@ class _ContactMonitor:
         boxes = [p.getAABB(arm, j, physicsClientId=cid) for j in self.arm_links]
         boxes.append(p.getAABB(self.target, physicsClientId=cid))
         M = np.array(boxes)  # (m, 2, 3): lower and upper corners
+        self.M = M
         self.t += h
         if self.obj_idx:
             self._object_boxes()
@@ -1030,14 +1195,22 @@ class _ContactMonitor:
         while len(hist) > 1 and hist[1][0] <= self.t - REST_WINDOW + 1e-9:
             hist.popleft()
         self._since_check += 1
-        if self._since_check < REST_CHECK:
-            return
+        if self._since_check >= REST_CHECK:
+            self.rest_test()
+
+    def rest_test(self):
+        """Run the rest test on the recorded window now (the kinematic waypoints ask before
+        each one rather than every REST_CHECK samples); returns ``resting``."""
+        if not self.obj_idx:
+            return self.resting
         self._since_check = 0
+        hist = self._history
         if hist[0][0] > self.t - REST_WINDOW + 1e-9:
             self.resting = False  # not a full window yet
-            return
+            return False
         ref = np.stack([h[1] for h in hist])
-        self.resting = bool(np.abs(ref - c).max() <= REST_DISPLACEMENT)
+        self.resting = bool(np.abs(ref - hist[-1][1]).max() <= REST_DISPLACEMENT)
+        return self.resting
 
     def sample(self, h):
         """(min distance to objects, its pair, min distance to the shelf, penetrations) after a
@@ -1057,6 +1230,10 @@ class _ContactMonitor:
         dmin, pair, dshelf, hits = np.inf, ("", ""), np.inf, []
         others, names, is_shelf = self.others, self.names, self.is_shelf
         query = self.query
+        dist = self.dist
+        dist.fill(np.inf)
+        row = {j: r for r, j in enumerate(links)}
+        t_row = len(links)
         for mover, mname in ((self.arm, "arm"), (self.target, "target")):
             for i, b in enumerate(others):
                 if mover == self.target:
@@ -1075,6 +1252,9 @@ class _ContactMonitor:
                     self.n_queries += len(near_links[i])
                 for c in points:
                     d = c[8]
+                    r = t_row if mover == self.target else row[c[3]]
+                    if d < dist[r, i]:
+                        dist[r, i] = d
                     if is_shelf[i]:
                         dshelf = min(dshelf, d)
                     elif d < dmin:
@@ -1087,6 +1267,37 @@ class _ContactMonitor:
                     hits.append((mname, c[3], self.sim.names[c[2]], max(-c[8], 0.0), c[5]))
         self.n_samples += 1
         return dmin, pair, dshelf, hits
+
+    def kinematic_ok(self, move, move_z, lead=0.0):
+        """True when no mover can come within COARSE_CLEARANCE of anything over a move whose
+        points travel at most ``move`` (and vertically ``move_z``; per joint link, shape (7,))
+        from the state of the last sample, nothing is within ``lead`` (m) of that either
+        (see KINEMATIC_LEAD_TIME), and every other object rests.
+
+        Per mover and body: the sampled distance (the query distance where the pair was not
+        queried: its boxes are farther apart) must exceed COARSE_CLEARANCE plus
+        KINEMATIC_SLACK times the mover's bound. Against the board (ceiling), for a mover
+        whose box lies above (below) the slab's top (bottom) face and within its extent in x
+        and y, the sampled distance is the vertical gap and only the vertical bound counts:
+        the held object is carried 3 mm above the board.
+        """
+        f = self.mover_frame
+        bound = np.where(f >= 0, np.asarray(move, float)[f], 0.0)
+        bound_z = np.where(f >= 0, np.asarray(move_z, float)[f], 0.0)
+        need = (
+            lead
+            + COARSE_CLEARANCE
+            + KINEMATIC_SLACK * np.repeat(bound[:, None], len(self.others), 1)
+        )
+        M = self.M
+        for i, side in self.slabs:
+            lo, hi = self.lo[i], self.hi[i]
+            inside = np.all((M[:, 0, :2] >= lo[:2]) & (M[:, 1, :2] <= hi[:2]), axis=1)
+            clear_side = M[:, 0, 2] >= hi[2] if side > 0 else M[:, 1, 2] <= lo[2]
+            sel = inside & clear_side
+            need[sel, i] = COARSE_CLEARANCE + KINEMATIC_SLACK * bound_z[sel]
+        d = np.minimum(self.dist, self.query)
+        return bool(np.all(d > need)) and self.rest_test()
 
 
 # -- one simulator per process, reused across episodes ----------------------------------------
@@ -1143,10 +1354,7 @@ def observation_table_key(shelf, max_height=None, tol=0.01):
     """Key of a shipped observation pose: a hash of everything the search depends on (the
     shelf, the arm's URDF and base offset, the search's arguments and version, PyBullet's API
     version, whose IK and collision queries the search runs)."""
-    import pybullet as p
-
-    from robots._urdf import URDF_PATH
-    from robots._world import ARM_BASE_OFFSET
+    import pybullet as p  # heavy optional dependency (sim extra)
 
     d = {
         "shelf": shelf.to_dict(),
@@ -1179,7 +1387,7 @@ def write_observation_table(scenes=None):
     ``python -c "import robots._sim as s; s.write_observation_table()"`` after changing the
     arm, the shelf defaults or the search (``tests/test_sim_throughput.py`` checks the table).
     """
-    import robots
+    import robots  # the package root imports this module: at call time only
 
     scenes = [robots.default_scene()] if scenes is None else list(scenes)
     poses = {}
@@ -1187,8 +1395,6 @@ def write_observation_table(scenes=None):
         with Simulation(sc) as sim:
             q = sim._search_observation_q()
         poses[observation_table_key(sc.shelf)] = [float(v) for v in q]
-    from retrieval.scenario import write_atomic
-
     text = json.dumps({"about": "robots._sim.write_observation_table", "poses": poses}, indent=1)
     write_atomic(OBSERVATION_TABLE, text + "\n")
     _OBS_TABLE.clear()

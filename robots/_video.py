@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from retrieval.errors import ValidationError
+from retrieval.files import atomic_path
 
 __all__ = ["VideoSpec", "VideoWriter", "draw_polyline", "write_png"]
 
@@ -61,7 +62,7 @@ class VideoSpec:
 
 def draw_polyline(img, uv, color=(255, 40, 40), thickness=2):
     """Draw pixel polyline ``uv`` (n, 2) into ``img`` (H, W, 3) in place (OpenCV)."""
-    import cv2
+    import cv2  # heavy optional dependency (perception extra)
 
     pts = np.asarray(uv, float)
     good = np.all(np.isfinite(pts), axis=1)
@@ -75,7 +76,7 @@ class VideoWriter:
     """Frames to an mp4 through a temporary file in the target folder, moved in on close."""
 
     def __init__(self, spec):
-        import imageio_ffmpeg
+        import imageio_ffmpeg  # optional dependency (sim extra), video only
 
         self.spec = spec
         self.path = Path(spec.path)
@@ -120,9 +121,7 @@ class VideoWriter:
 
 def write_png(path, img):
     """Write an RGB image atomically."""
-    import imageio.v3 as iio
-
-    from retrieval.scenario import atomic_path
+    import imageio.v3 as iio  # optional dependency (sim extra), for this writer only
 
     with atomic_path(path) as tmp:
         iio.imwrite(tmp, np.asarray(img, dtype=np.uint8), extension=".png")

@@ -26,8 +26,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from robots._mesh import prism_mesh
+from robots._mesh import mesh_extent, mesh_file, mesh_frame, mesh_world_parts, prism_mesh
 from robots._urdf import URDF_PATH
 
 __all__ = [
@@ -222,10 +223,6 @@ def build_object(p, cid, obj, z_board, rgba, mass=None, z_offset=0.0, mesh_dir=N
 def _mesh_shapes(p, cid, mesh, scale, rgba=None):
     """Collision and visual shape ids of a mesh object in its body frame
     (:func:`robots._mesh.mesh_frame`; ``rgba=None``: no visual shape)."""
-    from scipy.spatial.transform import Rotation
-
-    from robots._mesh import mesh_file, mesh_frame
-
     _parts, R_file, offset, axis_scale, _vol = mesh_frame(mesh)
     fn = mesh_file(mesh)
     frame = {
@@ -260,8 +257,6 @@ def _build_mesh_object(p, cid, obj, rgba, mass=None, pose=None):
     The OBJ file's parts become a compound of convex hulls (Bullet's handling of a
     multi-object OBJ), drawn from the same file: what the camera sees collides.
     """
-    from robots._mesh import mesh_frame
-
     col, vis = _mesh_shapes(p, cid, obj.mesh, obj.scale, rgba)
     vol = mesh_frame(obj.mesh)[4] * float(obj.scale) ** 3
     m = DENSITY * vol if mass is None else mass
@@ -294,10 +289,7 @@ def mesh_rest_quat(mesh):
     """
     if mesh in _REST_CACHE:
         return _REST_CACHE[mesh]
-    import pybullet as p
-    from scipy.spatial.transform import Rotation
-
-    from robots._mesh import mesh_extent, mesh_world_parts
+    import pybullet as p  # heavy optional dependency (sim extra)
 
     scale = _REST_EXTENT / mesh_extent(mesh)
     low = min(float(w[:, 2].min()) for w in mesh_world_parts(mesh, scale, (0, 0, 0), (0, 0, 0, 1)))

@@ -15,13 +15,14 @@ from retrieval.episode import DISPLACEMENT_TOL, report_from_dict, run_episode
 from tests._fixtures_episode import SIZE, blocked_scene, detour_scene, flat_target_scene
 
 pytest.importorskip("pybullet")
-pytest.importorskip("open3d")
+pytest.importorskip("cv2")
 
 
-# Seeds of generated scenes in the regression set. Seeds 0, 1, 2 and 4 are left out only
-# because perception currently raises on them inside its fit (scipy least_squares "Residuals
-# are not finite", np.interp "array must not contain infs or NaNs").
-GENERATED_SEEDS = [3, 6, 7]
+# Seeds of generated scenes in the regression set: seeds 0-7 but two whose episodes end in a
+# typed planner failure on the fitted shapes (checked with `retrieval episode --seed N
+# --objects sq --no-video`): seed 0 no_path (passage_too_narrow, while the true geometry has a
+# passage), seed 4 no_path (start_in_collision).
+GENERATED_SEEDS = [1, 2, 3, 5, 6, 7]
 
 
 def _assert_clean_success(d):
@@ -67,6 +68,8 @@ def test_default_episode_cli_succeeds_with_zero_contacts(default_cli_run, capsys
     stages = ("scene", "observe", "perceive", "match", "plan", "execute")
     assert all(t[k] > 0 for k in stages)
     assert t["total"] >= sum(t[k] for k in stages) - 1e-6
+    # ... in CPU seconds of the process too.
+    assert set(d["times_cpu"]) == set(t) and d["times_cpu"]["total"] > 0
     assert report_from_dict(d).success
 
 
@@ -86,6 +89,41 @@ def test_plot_from_episode_json(default_cli_run, tmp_path):
     _, out = default_cli_run
     code = main(["plot", "--episode-json", str(out / "ep.json"), "--out", str(tmp_path / "f.png")])
     assert code == 0 and (tmp_path / "f.png").stat().st_size > 20_000
+
+
+def test_figure_draws_the_episodes_own_plan_without_planning_again(
+    default_cli_run, tmp_path, monkeypatch
+):
+    import retrieval.episode._plot as plot_mod
+    from retrieval.planning import plan
+    from retrieval.scenario import Scenario
+
+    _, out = default_cli_run
+    d = json.loads((out / "ep.json").read_text())
+    p = plan(Scenario.from_dict(d["scenario"]), safety_margin=d["safety_margin"])
+
+    def no_plan(*a, **k):
+        raise AssertionError("the figure planned again")
+
+    monkeypatch.setattr(plot_mod, "plan", no_plan)
+    info = plot_mod.plot_episode(d, tmp_path / "f.png", p)
+    assert info["path_poses"] == len(p.poses) == d["plan"]["n_poses"]
+    assert (tmp_path / "f.png").stat().st_size > 20_000
+    # Without the plan it has to plan (the report carries no diagram).
+    with pytest.raises(AssertionError, match="planned again"):
+        plot_mod.plot_episode(d, tmp_path / "g.png")
+
+
+def test_episode_cli_that_stops_before_planning_exits_1_without_a_figure(tmp_path, capsys):
+    scene = tmp_path / "flat.json"
+    scene.write_text(json.dumps(flat_target_scene().to_dict()))
+    out = tmp_path / "out"
+    argv = ["episode", "--scene", str(scene), "--no-video", "--out", str(out)]
+    code = main([*argv, "--image-size", *map(str, SIZE)])
+    assert code == 1  # a failed episode, not bad input
+    assert json.loads((out / "report.json").read_text())["reason"] == "nothing_seen"
+    assert not (out / "figure.png").exists()
+    assert "figure      none" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("seed", GENERATED_SEEDS)

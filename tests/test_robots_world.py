@@ -25,7 +25,7 @@ def test_default_scene_file_matches_builder():
     assert DEFAULT_SCENE_PATH.exists()
 
 
-PAPER_SCENE = Path(__file__).resolve().parents[1] / "retrieval/planning/scenes/paper_narrow_2d.txt"
+PAPER_SCENE = Path(__file__).resolve().parents[1] / "retrieval/scenes/paper_narrow_2d.txt"
 
 
 def test_default_scene_is_the_paper_scene_with_a_free_target_and_an_exit():

@@ -2,8 +2,11 @@
 
 * the box-prefiltered contact sample equals the every-pair reference at every step;
 * the held object driven into a neighbour, grazing it, or passing it 1 mm away: the same
-  contacts at the adaptive step (coarse where nothing is close) and at the 1/240 s step;
-* coarse steps are taken only after a sample with no contact and everything clear;
+  contacts at the adaptive step (kinematic waypoints, then coarse steps where nothing is close)
+  and at the 1/240 s step;
+* coarse steps and kinematic waypoints are taken only after a sample with no contact and
+  everything clear; the kinematic waypoints' motion bound holds for the links' points as
+  PyBullet moves them;
 * the path IK (Newton on the numpy chain) reaches the poses the PyBullet solver reaches;
 * a reused simulator gives bit-identical physics to a fresh one; the shipped observation pose
   is the searched one.
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import robots
 import robots._sim as sim_mod
@@ -109,7 +113,7 @@ def test_grazing_and_near_miss_are_the_same_at_both_rates(spy_samples, dy, touch
     _assert_coarse_only_when_clear(spy_samples, 1 / 240)
 
 
-def test_free_carrying_motion_takes_coarse_steps_and_tracks_as_closely():
+def test_free_carrying_motion_takes_fewer_physics_steps_and_tracks_as_closely():
     sc = corridor_scene(0.07)
     reps = {}
     for coarse in (True, False):
@@ -126,16 +130,96 @@ def test_free_carrying_motion_takes_coarse_steps_and_tracks_as_closely():
     np.testing.assert_allclose(fast.target_final_pose[:2], fine.target_final_pose[:2], atol=2e-4)
 
 
-def test_prefiltered_sample_equals_the_every_pair_reference_in_clutter(spy_samples):
+@pytest.mark.parametrize("coarse", [True, False], ids=["adaptive", "fine"])
+def test_prefiltered_sample_equals_the_every_pair_reference_in_clutter(spy_samples, coarse):
     sc = robots.generate_scene(2)
     t = sc.target_object.footprint
     # A short move and a turn in place among the neighbours, then the settle.
     path = np.array(
         [[*t.center, t.theta], [t.center[0] + 0.02, t.center[1], t.theta + 0.3]], dtype=float
     )
+    with robots.Simulation(sc, coarse=coarse) as sim:
+        rep = sim.execute_se2_path(path, settle_time=0.2)
+    # Each sample was compared in the spy: fine steps, and with the adaptive step coarse
+    # steps and kinematic waypoints (the settle, far from everything, is one).
+    assert len(spy_samples) > (50 if coarse else 100)
+    assert (rep.extra["kinematic_waypoints"] > 0) == coarse
+
+
+def test_kinematic_waypoints_take_no_physics_where_everything_is_clear():
+    sc = corridor_scene(0.07)
     with robots.Simulation(sc) as sim:
-        sim.execute_se2_path(path, settle_time=0.2)
-    assert len(spy_samples) > 100  # each compared in the spy
+        rep = sim.execute_se2_path(straight_path(sc, x_end=0.50), speed=0.1)
+    # Most waypoints far from the block (31 mm) are placed, not stepped.
+    assert rep.extra["kinematic_waypoints"] > 0.7 * rep.n_waypoints
+    assert rep.extra["physics_steps"] < 0.1 * rep.n_steps
+    assert rep.success and not rep.contacts
+
+
+def test_waypoint_motion_bound_holds_for_the_points_pybullet_moves():
+    # Brute force: points fixed in each link (its box corners and random points within the
+    # bound's reach), moved by PyBullet's own forward kinematics from one waypoint to the
+    # next, never travel farther than the bound (nor vertically farther than its vertical
+    # bound).
+    sc = corridor_scene(0.07)
+    rng = np.random.default_rng(7)
+    with robots.Simulation(sc) as sim:
+        p, cid = sim._p, sim.cid
+        t = sc.target_object.footprint
+        z = sc.shelf.z_board + sc.target_object.height + sim_mod.CARRY_LIFT
+        r0 = sim.ik.solve([*t.center, z], tool_down_quat(t.theta), seed=REST_POSE)
+        sim._set_arm(r0.q)
+        n = 40
+        pos = np.c_[
+            t.center[0] + np.cumsum(rng.uniform(0, 2e-3, n)),
+            t.center[1] + np.cumsum(rng.uniform(-1e-3, 1e-3, n)),
+            np.full(n, z),
+        ]
+        th = t.theta + np.cumsum(rng.uniform(-0.0175, 0.0175, n))
+        res, jumps = sim.ik.solve_path(pos, tool_down_matrices(th), r0.q)
+        target = sim.bodies["target"]
+        move, move_z = sim._waypoint_moves(r0.q, res, jumps, 0.25, target)
+        # The bound's reach per link, recomputed the same way: points within it are covered.
+        links = [j for j in sim.arm_links if j >= 0]
+        qs = [r0.q] + [r.q for r in res]
+
+        def frames(q):
+            sim._set_arm(q)
+            out = []
+            for f in range(7):
+                ls = p.getLinkState(sim.arm, f, computeForwardKinematics=True, physicsClientId=cid)
+                out.append((np.array(ls[4]), Rotation.from_quat(ls[5]).as_matrix()))
+            return out
+
+        sim._set_arm(r0.q)
+        pts = {}
+        F0 = frames(r0.q)
+        for j in links:
+            f = min(j, 6)
+            lo, hi = p.getAABB(sim.arm, j, physicsClientId=cid)
+            corners = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(3, -1).T
+            o, R = F0[f]
+            local = (corners - o) @ R  # in the link frame
+            pts.setdefault(f, []).append(local)
+        for f in pts:
+            local = np.concatenate(pts[f])
+            reach = np.linalg.norm(local, axis=1).max()
+            u = rng.normal(size=(200, 3))
+            u *= (reach * rng.uniform(0, 1, (200, 1)) ** (1 / 3)) / np.linalg.norm(u, axis=1)[
+                :, None
+            ]
+            pts[f] = np.concatenate([local, u])
+        prev = F0
+        for k in range(1, len(qs)):
+            cur = frames(qs[k])
+            for f, local in pts.items():
+                a = prev[f][0] + local @ prev[f][1].T
+                b = cur[f][0] + local @ cur[f][1].T
+                d = b - a
+                assert np.linalg.norm(d, axis=1).max() <= move[k - 1, f] + 1e-7
+                assert np.abs(d[:, 2]).max() <= move_z[k - 1, f] + 1e-7
+            prev = cur
+        assert move.max() < 0.01  # waypoints 2 mm apart move no link point by a centimetre
 
 
 def test_motor_gain_keeps_the_error_decay_per_second():
@@ -152,15 +236,20 @@ def ik():
 
 
 def test_numpy_chain_matches_pybullet_forward_kinematics(ik):
-    from scipy.spatial.transform import Rotation
-
     rng = np.random.default_rng(3)
-    for q in rng.uniform(-2.0, 2.0, (10, 7)):
+    Q = rng.uniform(-2.0, 2.0, (10, 7))
+    O, Rs = ik.kin.frames(Q)
+    for q, o, rs in zip(Q, O, Rs, strict=True):
         for link in (6, TCP_LINK, 10):
             x, R = ik.kin.fk(q, link)
             pos, quat = ik.fk(q, link)
             assert np.abs(x - pos).max() < 1e-6
             assert np.abs(R - Rotation.from_quat(quat).as_matrix()).max() < 1e-6
+        # Every joint link's frame, for all joint vectors at once.
+        for link in range(7):
+            pos, quat = ik.fk(q, link)
+            assert np.abs(o[link] - pos).max() < 1e-6
+            assert np.abs(rs[link] - Rotation.from_quat(quat).as_matrix()).max() < 1e-6
     # The Jacobian is the derivative of the chain.
     q = rng.uniform(-2.0, 2.0, 7)
     x, R, J = ik.kin.fk_jacobian(q)

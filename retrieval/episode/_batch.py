@@ -18,14 +18,19 @@ from __future__ import annotations
 import contextlib
 import importlib
 import json
+import multiprocessing as mp
 import os
 import time
 import traceback
+from multiprocessing.connection import wait
 from pathlib import Path
 
 from retrieval.episode._report import STAGES, _clean
+from retrieval.episode._runner import run_episode
 from retrieval.episode._stats import quantiles, wilson_interval
 from retrieval.errors import ValidationError
+from retrieval.scenario import write_atomic
+from retrieval.tolerances import TOL
 
 __all__ = [
     "DEFAULT_EPISODE_FN",
@@ -47,8 +52,6 @@ def episode_for_seed(seed, **kwargs):
 
     The bulky fields (poses, scenario) are dropped to keep the JSON lines small.
     """
-    from retrieval.episode._runner import run_episode
-
     d = run_episode(seed=seed, **kwargs).to_dict()
     d.pop("scenario", None)
     d.get("plan", {}).pop("poses", None)
@@ -141,15 +144,11 @@ class _Appender:
             self.text = self.text[: self.text.rfind("\n") + 1]
 
     def append(self, rec):
-        from retrieval.scenario import write_atomic
-
         self.text += json.dumps(_clean(rec), allow_nan=False, default=str) + "\n"
         write_atomic(self.path, self.text)
 
 
 def _check_config(out_dir, config):
-    from retrieval.scenario import write_atomic
-
     path = Path(out_dir) / CONFIG
     if path.exists():
         old = json.loads(path.read_text())
@@ -185,9 +184,6 @@ def _environ(extra):
 
 
 def _run_local(seeds, fn, kwargs, workers, timeout, on_result):
-    import multiprocessing as mp
-    from multiprocessing.connection import wait
-
     # spawn: no inherited PyBullet/Open3D/OpenMP state; each worker imports and owns its own.
     ctx = mp.get_context("spawn")
     pending = list(seeds)
@@ -275,7 +271,7 @@ def _ray_episode(fn, seed, kwargs):
 
 
 def _run_ray(seeds, fn, kwargs, workers, timeout, on_result, address=None):
-    import ray
+    import ray  # heavy optional dependency (batch extra)
 
     started_here = False
     if not ray.is_initialized():
@@ -410,7 +406,7 @@ def run_batch(
             counts["n"] += 1
             counts["ok"] += bool(done[s].get("success"))
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # 13 ms at import, for progress bars only
 
         bar = tqdm(
             total=len(wanted),
@@ -443,8 +439,6 @@ def run_batch(
     summary = summarize([records[s] for s in wanted if s in records])
     summary["skipped_on_resume"] = len(wanted) - len(todo)
     summary["backend"] = backend
-    from retrieval.scenario import write_atomic
-
     text = json.dumps(_clean(summary), indent=2, allow_nan=False, default=str)
     write_atomic(out_dir / SUMMARY, text)
     return summary
@@ -481,7 +475,7 @@ def summarize(records):
         d = ex.get("max_displacement")
         max_disp.append(d)
         n_contact += c > 0
-        disp = d is not None and d > 1e-3
+        disp = d is not None and d > TOL.displacement
         n_disp += disp
         unreported += disp and c == 0
     return {

@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
+
+from retrieval.episode._plot import plot_episode
+from retrieval.episode._runner import run_episode
+from retrieval.scenario import write_atomic
 
 __all__ = ["register", "run", "add_scene_options"]
 
@@ -80,12 +86,6 @@ def register(subparsers):
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
-    from retrieval.episode._runner import run_episode
-    from retrieval.scenario import write_atomic
-
     scene = args.scene
     if scene is None and args.seed is not None:
         scene = "generated"
@@ -93,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     video = None if args.no_video else (args.video or str(out / "episode.mp4"))
     json_out = args.json or str(out / "report.json")
     png_out = args.png or str(out / "figure.png")
+    artifacts = {}
     rep = run_episode(
         scene,
         seed=args.seed,
@@ -102,13 +103,15 @@ def run(args: argparse.Namespace) -> int:
         image_size=tuple(args.image_size),
         objects=args.objects,
         depth_noise=args.noise,
+        artifacts=artifacts,
     )
     d = rep.to_dict()
     write_atomic(json_out, json.dumps(d, indent=2, allow_nan=False))
-    from retrieval.episode._plot import plot_episode
-
-    plot_episode(d, png_out)
+    # An episode that stopped before planning has no plan to draw.
+    drawn = bool(d.get("scenario"))
+    if drawn:
+        plot_episode(d, png_out, artifacts.get("plan"))
     print(rep.summary())
     print(f"  report      {json_out}")
-    print(f"  figure      {png_out}")
+    print(f"  figure      {png_out if drawn else 'none (the episode stopped before planning)'}")
     return 0 if rep.success else 1

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from perception import WRIST_DEPTH_NOISE
+from retrieval.episode._batch import format_batch_summary, run_batch
 from retrieval.episode._cli import add_scene_options
 
 __all__ = ["register", "run"]
@@ -48,9 +50,6 @@ def register(subparsers):
 
 
 def run(args: argparse.Namespace) -> int:
-    from perception import WRIST_DEPTH_NOISE
-    from retrieval.episode._batch import format_batch_summary, run_batch
-
     kwargs = {
         "image_size": [int(v) for v in args.image_size],
         "objects": args.objects,

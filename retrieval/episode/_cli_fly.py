@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+from retrieval.episode._fly import DEFAULT_FPS, DEFAULT_SPEED, run_flight
 
 __all__ = ["register", "run"]
 
@@ -61,10 +64,6 @@ def register(subparsers):
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from retrieval.episode._fly import DEFAULT_FPS, DEFAULT_SPEED, run_flight
-
     out = Path(args.out)
     video = None if args.no_video else (args.video or str(out / "flight.mp4"))
     res = run_flight(

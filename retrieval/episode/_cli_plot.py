@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
+
+from retrieval.episode._plot import plot_episode, plot_scenario
+from retrieval.errors import ValidationError
 
 __all__ = ["register", "run"]
 
@@ -36,14 +41,7 @@ def register(subparsers):
 
 
 def run(args: argparse.Namespace) -> int:
-    from retrieval.episode._plot import plot_episode, plot_scenario
-
     if args.episode_json:
-        import json
-        from pathlib import Path
-
-        from retrieval.errors import ValidationError
-
         path = Path(args.episode_json)
         try:
             d = json.loads(path.read_text())

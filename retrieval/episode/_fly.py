@@ -23,6 +23,7 @@ Attitude smoothness
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -30,7 +31,16 @@ from pathlib import Path
 
 import numpy as np
 
+import robots
+from retrieval.episode._fly_figure import plot_flight
 from retrieval.errors import ValidationError
+from retrieval.planning import BUILTIN_SCENARIOS, builtin_scenario
+from retrieval.planning import plan as make_plan
+from retrieval.scenario import Scenario, read_mapping, write_atomic
+from retrieval.tolerances import TOL
+from retrieval.validation import body_clearances, densify, pose_rotations
+from robots._drone import ChaseCamera, step_angles
+from robots._video import VideoSpec
 
 __all__ = [
     "DEFAULT_SCENE",
@@ -61,8 +71,6 @@ FLIGHT_FAILURES = ("contact_during_flight", "left_workspace")
 # -- scene ----------------------------------------------------------------------------------
 def builtin_3d_scenes():
     """Names of the built-in 3D scenarios, sorted."""
-    from retrieval.planning import BUILTIN_SCENARIOS
-
     return sorted(n for n, make in BUILTIN_SCENARIOS.items() if make().dim == 3)
 
 
@@ -78,9 +86,6 @@ def resolve_scene(scene=None):
     -------
     (Scenario, str)
     """
-    from retrieval.planning import BUILTIN_SCENARIOS, builtin_scenario
-    from retrieval.scenario import Scenario, read_mapping
-
     if isinstance(scene, Scenario):
         scn = scene
     else:
@@ -196,15 +201,12 @@ def attitude_smoothness(robot, poses, step=None):
         ``max_rate_deg_per_m`` (the same per metre of travel, over steps that travel),
         ``total_turning_deg``, ``max_tilt_deg`` (shortest body axis from the vertical).
     """
-    from retrieval.validation import densify, pose_rotations
-    from robots._drone import step_angles
-
     P = np.asarray(poses, float)
     h = ATTITUDE_STEP * float(np.min(robot.axes)) if step is None else float(step)
     D = densify(P, 3, max_step=h, max_angle=np.inf)
     ang = np.degrees(step_angles(D[:, 3:])) if len(D) > 1 else np.zeros(0)
     dl = np.linalg.norm(np.diff(D[:, :3], axis=0), axis=1)
-    moving = dl > 1e-9 * h
+    moving = dl > TOL.rel * h
     short = int(np.argmin(robot.axes))
     tilt = np.degrees(np.arccos(np.clip(np.abs(pose_rotations(D, 3)[:, 2, short]), 0, 1)))
     return {
@@ -246,11 +248,6 @@ def replay(
     -------
     Flight
     """
-    import robots
-    from retrieval.validation import body_clearances
-    from robots._drone import ChaseCamera, step_angles
-    from robots._video import VideoSpec
-
     check_args(speed, angular_speed, 0.0, width, height, fps)
     spec = None
     if video is not None:
@@ -377,11 +374,6 @@ def run_flight(
     -------
     FlyResult
     """
-    import json
-
-    from retrieval.planning import plan as make_plan
-    from retrieval.scenario import write_atomic
-
     t_all = time.perf_counter()
     check_args(speed, angular_speed, margin, width, height, fps)
     if video is not None and not str(video).lower().endswith(".mp4"):
@@ -445,8 +437,6 @@ def run_flight(
         reason, message = _flight_verdict(fd)
     report.update(success=reason is None, reason=reason, message=message)
     if png is not None:
-        from retrieval.episode._fly_figure import plot_flight
-
         t0 = time.perf_counter()
         plot_flight(scn, p, flight, png, report)
         times["figure_s"] = time.perf_counter() - t0

@@ -12,8 +12,15 @@ at the replayed poses) against the plan's minimum, contacts shaded. Without a pa
 from __future__ import annotations
 
 import json
+import textwrap
 
 import numpy as np
+
+from retrieval.episode._plot import _save_atomic
+from retrieval.geometry import SQArray, distances, point_pair_distances
+from retrieval.tolerances import TOL
+from retrieval.validation import densify
+from robots._drone import visual_mesh
 
 __all__ = ["plot_flight", "facets_near"]
 
@@ -24,8 +31,6 @@ _GROWN_N = 81  # coarser grid for the grown (distance) contours: GJK per point
 
 def _world_mesh(sq, n):
     """Triangles (k, 3, 3) of ``sq``'s render mesh in the world frame."""
-    from robots._drone import visual_mesh
-
     v, _, idx = visual_mesh(sq, n)
     return sq.to_world(v)[idx]
 
@@ -90,7 +95,7 @@ def facets_near(diagram, points, near):
             E = np.roll(V, -1, axis=0) - V  # edges, (k, 3)
             # Inside a convex ring: the same side of every edge (either orientation).
             side = np.einsum("kd,mkd->mk", np.cross(E, n), Q[:, None] - V[None])
-            inside = np.all(side >= -1e-9, axis=1) | np.all(side <= 1e-9, axis=1)
+            inside = np.all(side >= -TOL.rel, axis=1) | np.all(side <= TOL.rel, axis=1)
             close = (np.abs(s) <= near) & inside
             vclose = np.linalg.norm(X[:, None] - V[None], axis=-1).min(axis=1) <= near
             if close.any() or vclose.any():
@@ -101,9 +106,9 @@ def facets_near(diagram, points, near):
 def _section_axes(tangent):
     """In-plane axes (right, up) of the section across a path with ``tangent`` (3,)."""
     t = np.asarray(tangent, float)
-    t = t / max(np.linalg.norm(t), 1e-12)
+    t = t / max(np.linalg.norm(t), TOL.zero)
     e1 = np.cross(t, [0.0, 0.0, 1.0])
-    if np.linalg.norm(e1) < 1e-6:  # vertical travel: any horizontal right axis
+    if np.linalg.norm(e1) < TOL.parallel:  # vertical travel: any horizontal right axis
         e1 = np.cross(t, [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
     return e1, np.cross(e1, t)
@@ -113,12 +118,12 @@ def _clip_line_2d(a, b, c, w):
     """Segment of ``a u + b v = c`` inside ``[-w, w]^2`` (None if it misses)."""
     pts = []
     for u in (-w, w):
-        if abs(b) > 1e-12:
+        if abs(b) > TOL.zero:
             v = (c - a * u) / b
             if -w <= v <= w:
                 pts.append((u, v))
     for v in (-w, w):
-        if abs(a) > 1e-12:
+        if abs(a) > TOL.zero:
             u = (c - b * v) / a
             if -w <= u <= w:
                 pts.append((u, v))
@@ -132,8 +137,6 @@ def _offset_distance(cores, X, radius):
     Pairs whose bounding-sphere lower bound exceeds the radius, and points inside a core
     (distance 0), skip the GJK query: in a window a few body sizes wide most pairs do.
     """
-    from retrieval.geometry import SQArray, point_pair_distances
-
     S = SQArray.from_shapes(cores)
     rad = np.array([q.bounding_radius for q in cores])
     lb = np.linalg.norm(X[:, None] - S.center[None], axis=-1) - rad[None]
@@ -155,11 +158,11 @@ def _section_plane(c, tangent, pa, pb, n, w):
     the clearance segment itself.
     """
     e1, e2 = _section_axes(tangent)
-    t = np.asarray(tangent, float) / max(np.linalg.norm(tangent), 1e-12)
+    t = np.asarray(tangent, float) / max(np.linalg.norm(tangent), TOL.zero)
     if pa is None or (abs((pb - c) @ t) <= 0.1 * w and abs(n @ t) <= 0.5):
         return c, e1, e2, ("across the path (m)", "up (m)"), "section across the path"
     along = t - (t @ n) * n
-    if np.linalg.norm(along) < 1e-6:  # the obstacle is dead ahead: any axis across n
+    if np.linalg.norm(along) < TOL.parallel:  # the obstacle is dead ahead: any axis across n
         along = np.cross(n, e1)
     along /= np.linalg.norm(along)
     return (
@@ -172,8 +175,6 @@ def _section_plane(c, tangent, pa, pb, n, w):
 
 
 def _draw_section(ax, scenario, plan, flight, report):
-    from retrieval.geometry import distances
-
     rep = flight.report
     D = rep.poses
     k = flight.narrowest
@@ -212,7 +213,9 @@ def _draw_section(ax, scenario, plan, flight, report):
         Xg = o + Ug.reshape(-1, 1) * e1 + Vg.reshape(-1, 1) * e2
         cores = [list(dg.grown)[obs.index(q)] for q in near]
         dist = _offset_distance(cores, Xg, radius).reshape(Ug.shape)
-        ax.contour(Ug, Vg, dist, [radius + 1e-9], colors="#4a6fa5", linestyles="--", linewidths=1)
+        ax.contour(
+            Ug, Vg, dist, [radius + TOL.rel], colors="#4a6fa5", linestyles="--", linewidths=1
+        )
         # Traces in the section of the Voronoi facets near the narrowest point.
         for tag, _ in facets_near(dg, c[None], w):
             hp = dg.hyperplanes[tag]
@@ -281,8 +284,6 @@ def _draw_clearance(ax, flight, report, radius):
 
 
 def _draw_failure(ax, report):
-    import textwrap
-
     ax.axis("off")
     plan = report.get("plan", {})
     details = json.dumps(plan.get("details") or {}, default=str)
@@ -305,8 +306,6 @@ def _draw_failure(ax, report):
 def _draw_blocking_gaps(ax, scenario, details):
     """The gaps a failed plan names (``details["gaps"][k]["between"] == [i, j]``): a segment
     between the two obstacles' closest points, labelled with its width."""
-    from retrieval.geometry import distances
-
     obs = list(scenario.obstacles)
     for g in (details or {}).get("gaps", []) if isinstance(details, dict) else []:
         pair = g.get("between") if isinstance(g, dict) else None
@@ -322,9 +321,7 @@ def _draw_blocking_gaps(ax, scenario, details):
 
 
 def _draw_3d(ax, scenario, plan, flight):
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
-
-    from retrieval.validation import densify
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # plot extra
 
     obs = list(scenario.obstacles)
     n_mesh = 6 if len(obs) <= 12 else 4
@@ -399,12 +396,10 @@ def plot_flight(scenario, plan, flight, out, report):
     str
         ``out``.
     """
-    import matplotlib
+    import matplotlib  # heavy optional dependency (plot extra)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from retrieval.episode._plot import _save_atomic
+    import matplotlib.pyplot as plt  # heavy optional dependency (plot extra)
 
     fig = plt.figure(figsize=(14, 7.2))
     gs = fig.add_gridspec(2, 2, width_ratios=(1.55, 1.0), height_ratios=(1.25, 1.0))

@@ -8,9 +8,16 @@ true footprints dashed: what perception missed).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
+import robots
 from retrieval.errors import ValidationError
+from retrieval.geometry import sq_from_dict
+from retrieval.planning import plan
+from retrieval.scenario import Scenario, atomic_path, load_scenario
+from retrieval.tolerances import TOL
 
 __all__ = ["plot_plan", "plot_scenario", "plot_episode", "figure_info"]
 
@@ -51,11 +58,11 @@ def _clip_line(normal, offset, lo, hi):
     pts = []
     for k in (0, 1):
         o = 1 - k
-        if abs(n[o]) < 1e-12:
+        if abs(n[o]) < TOL.zero:
             continue
         for v in (lo[k], hi[k]):
             w = (offset - n[k] * v) / n[o]
-            if lo[o] - 1e-12 <= w <= hi[o] + 1e-12:
+            if lo[o] - TOL.zero <= w <= hi[o] + TOL.zero:
                 p = np.empty(2)
                 p[k], p[o] = v, w
                 pts.append(p)
@@ -106,10 +113,23 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
     dict
         :func:`figure_info`.
     """
-    import matplotlib
+    import matplotlib  # heavy optional dependency (plot extra)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # heavy optional dependency (plot extra)
+    from matplotlib.collections import LineCollection, PolyCollection  # (plot extra)
+
+    def fill(ax, rings, colors, alpha):
+        # One collection per kind of shape and panel: a patch per outline cost most of the
+        # figure's time (issue 19).
+        if rings:
+            ax.add_collection(PolyCollection(rings, facecolors=colors, alpha=alpha, lw=0))
+
+    def lines(ax, segs, colors, lw, alpha=None, ls="-"):
+        if segs:
+            ax.add_collection(
+                LineCollection(segs, colors=colors, linewidths=lw, alpha=alpha, linestyles=ls)
+            )
 
     if scenario.dim != 2:
         raise ValidationError("scenario.dim", scenario.dim, "the Fig. 2 plot is 2D only")
@@ -124,10 +144,13 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
         for m in members:
             colour[m] = cmap(ci % 10)
 
-    span = np.maximum(hi - lo, 1e-9)
+    span = np.maximum(hi - lo, TOL.rel)
     pw = 6.0
     ph = float(np.clip(pw * span[1] / span[0], 2.0, 8.0)) + 0.6
-    fig, grid = plt.subplots(2, 3, figsize=(3 * pw, 2 * ph), constrained_layout=True)
+    # Fixed margins: the constrained layout solver measured every tick label twice and cost
+    # a quarter of the figure's time.
+    fig, grid = plt.subplots(2, 3, figsize=(3 * pw, 2 * ph))
+    fig.subplots_adjust(left=0.03, right=0.99, bottom=0.04, top=0.9, wspace=0.12, hspace=0.18)
     axes = grid.ravel()
     names = [
         "(a) obstacles",
@@ -140,8 +163,14 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
     start = scenario.robot_at(scenario.start)
     # Shelf scenes carry their shelf: mark the open front the target must pass.
     front = ((scenario.meta or {}).get("robots") or {}).get("shelf", {}).get("x_max")
+    obstacle_rings = [_outline(o) for o in obstacles]
+    start_ring = _outline(start)
+    grown_rings = [_outline(c, radius) for c in cores]
+    grown_colours = [colour.get(i, "tab:blue") for i in range(len(cores))]
+    truth_rings = [_outline(t) for t in truth or ()]
     for ax, name in zip(axes, names, strict=True):
-        ax.set_title(name, fontsize=11)
+        # A fixed title position: placing it above the tick labels measured every axis.
+        ax.set_title(name, fontsize=11, y=1.0, pad=4)
         ax.set_aspect("equal")
         ax.plot(
             [lo[0], hi[0], hi[0], lo[0], lo[0]],
@@ -151,63 +180,58 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
         )
         ax.set_xlim(lo[0] - 0.01, hi[0] + 0.01)
         ax.set_ylim(lo[1] - 0.01, hi[1] + 0.01)
-        for o in obstacles:
-            p = _outline(o)
-            ax.fill(p[:, 0], p[:, 1], color="0.55", alpha=0.9, lw=0)
-        p = _outline(start)
-        ax.fill(p[:, 0], p[:, 1], color="tab:green", alpha=0.8, lw=0)
+        fill(ax, obstacle_rings, "0.55", 0.9)
+        fill(ax, [start_ring], "tab:green", 0.8)
         ax.plot(*scenario.goal_position, marker="*", color="tab:red", ms=12)
         ax.tick_params(labelsize=7)
+        ax.locator_params(nbins=5)
         if front is not None:
             ax.axvline(front, color="0.3", lw=0.8, ls="--")
 
     ax = axes[0]
-    for t in truth or ():
-        p = _outline(t)
-        ax.plot(p[:, 0], p[:, 1], "k--", lw=0.7)
+    lines(ax, truth_rings, "k", 0.7, ls="--")
     ax.annotate("start", scenario.start_position, fontsize=8, color="tab:green")
     ax.annotate("goal", scenario.goal_position, fontsize=8, color="tab:red")
 
     ax = axes[1]
-    for i, c in enumerate(cores):
-        p = _outline(c, radius)
-        ax.fill(p[:, 0], p[:, 1], color=colour.get(i, "tab:blue"), alpha=0.35, lw=0)
-        ax.plot(p[:, 0], p[:, 1], color=colour.get(i, "tab:blue"), lw=0.8)
+    fill(ax, grown_rings, grown_colours, 0.35)
+    lines(ax, grown_rings, grown_colours, 0.8)
 
     ax = axes[2]
-    for i, c in enumerate(cores):
-        p = _outline(c, radius)
-        ax.plot(p[:, 0], p[:, 1], color=colour.get(i, "tab:blue"), lw=0.6, alpha=0.7)
+    lines(ax, grown_rings, grown_colours, 0.6, alpha=0.7)
+    walls, bisectors, pairs = [], [], []
     for hp in getattr(dg, "hyperplanes", None) or ():
         seg = _bisector_segment(hp, cores, lo, hi)
         wall = int(hp.j) < 0
         if seg is not None:
-            ax.plot(
-                seg[:, 0],
-                seg[:, 1],
-                color="0.6" if wall else "tab:purple",
-                lw=0.6 if wall else 1.0,
-                ls=":" if wall else "-",
-            )
+            (walls if wall else bisectors).append(seg)
         if not wall:
-            pi, pj = np.asarray(hp.point_i), np.asarray(hp.point_j)
-            ax.plot([pi[0], pj[0]], [pi[1], pj[1]], color="k", lw=0.6)
-            ax.plot([pi[0], pj[0]], [pi[1], pj[1]], "o", color="tab:orange", ms=3)
+            pairs.append(np.array([hp.point_i, hp.point_j], float)[:, :2])
+    lines(ax, walls, "0.6", 0.6, ls=":")
+    lines(ax, bisectors, "tab:purple", 1.0)
+    lines(ax, pairs, "k", 0.6)
+    if pairs:
+        pts = np.concatenate(pairs)
+        ax.plot(pts[:, 0], pts[:, 1], "o", color="tab:orange", ms=3, ls="none")
 
     ax = axes[3]
-    for cell in getattr(dg, "cells", None) or ():
+    cells = list(getattr(dg, "cells", None) or ())
+    rings, ring_cols, faces, face_cols = [], [], [], []
+    for cell in cells:
         V = np.asarray(cell.vertices, float)
         col = colour.get(int(getattr(cell, "group", 0)), "tab:blue")
         if len(V) >= 3:
             # Cells are convex: order the vertices by angle around their centroid to fill.
             c = V.mean(axis=0)
-            ring = V[np.argsort(np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0]))]
-            ax.fill(ring[:, 0], ring[:, 1], color=col, alpha=0.15, lw=0)
+            rings.append(V[np.argsort(np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0]))])
+            ring_cols.append(col)
         for f in cell.faces:
             f = list(f)
             if len(f) >= 2:
-                seg = V[f[:2]]
-                ax.plot(seg[:, 0], seg[:, 1], color=col, lw=0.8)
+                faces.append(V[f[:2]])
+                face_cols.append(col)
+    fill(ax, rings, ring_cols, 0.15)
+    lines(ax, faces, face_cols, 0.8)
     _draw_graph(ax, getattr(dg, "graph", None), (getattr(dg, "meta", None) or {}).get("nodes"))
 
     ax = axes[4]
@@ -218,12 +242,9 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
     P = _poses(plan)
     if len(P):
         ax.plot(P[:, 0], P[:, 1], color="tab:red", lw=1.4, label="smoothed path")
-        for k in np.unique(np.linspace(0, len(P) - 1, max(2, footprints)).round().astype(int)):
-            p = _outline(scenario.robot_at(P[k]))
-            ax.plot(p[:, 0], p[:, 1], color="tab:green", lw=0.7, alpha=0.8)
-    for t in truth or ():
-        p = _outline(t)
-        ax.plot(p[:, 0], p[:, 1], "k--", lw=0.6)
+        ks = np.unique(np.linspace(0, len(P) - 1, max(2, footprints)).round().astype(int))
+        lines(ax, [_outline(scenario.robot_at(P[k])) for k in ks], "tab:green", 0.7, alpha=0.8)
+    lines(ax, truth_rings, "k", 0.6, ls="--")
     status = getattr(plan, "status", "?")
     reason = getattr(plan, "reason", None)
     md = getattr(plan, "min_distance", None)
@@ -242,15 +263,8 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
     if len(P) or raw is not None:
         ax.legend(fontsize=8, loc="upper right", framealpha=0.8)
     ax = axes[5]
-    for i, c in enumerate(cores):
-        p = _outline(c, radius)
-        ax.plot(p[:, 0], p[:, 1], color=colour.get(i, "tab:blue"), lw=0.6)
-    for cell in getattr(dg, "cells", None) or ():
-        V = np.asarray(cell.vertices, float)
-        for f in cell.faces:
-            f = list(f)
-            if len(f) >= 2:
-                ax.plot(V[f[:2], 0], V[f[:2], 1], color="0.7", lw=0.6)
+    lines(ax, grown_rings, grown_colours, 0.6)
+    lines(ax, faces, "0.7", 0.6)
     if raw is not None and len(raw):
         ax.plot(raw[:, 0], raw[:, 1], "--", color="tab:blue", lw=0.9)
     if len(P):
@@ -263,10 +277,6 @@ def plot_plan(scenario, plan, out, *, truth=None, title=None, footprints=12):
 
 def _save_atomic(fig, out):
     """``fig.savefig`` through a temporary file in the same folder (no half-written figure)."""
-    from pathlib import Path
-
-    from retrieval.scenario import atomic_path
-
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=110, format=(Path(out).suffix[1:] or "png"))
 
@@ -295,7 +305,7 @@ def _draw_graph(ax, g, nodes=None):
         np.array([xy[u], xy[v]]) for u, v in g.edges() if xy[u] is not None and xy[v] is not None
     ]
     if segs:
-        from matplotlib.collections import LineCollection
+        from matplotlib.collections import LineCollection  # heavy optional dependency (plot extra)
 
         ax.add_collection(LineCollection(segs, colors="tab:blue", linewidths=0.6, alpha=0.8))
     pts = np.array([p for p in xy.values() if p is not None])
@@ -306,37 +316,34 @@ def _draw_graph(ax, g, nodes=None):
 def _load_source(source):
     """Scenario and true footprints for a scenario file, a built-in, or 'default'."""
     if source == "default":
-        import robots
-
         scene = robots.default_scene()
         return scene.to_scenario(), None
-    from retrieval.scenario import load_scenario
-
     return load_scenario(source), None
 
 
 def plot_scenario(source, out, *, safety_margin=0.0):
     """Plan ``source`` (file, built-in name or 'default') and draw Fig. 2 into ``out``."""
-    from retrieval.planning import plan
-
     scn, truth = _load_source(source)
     p = plan(scn, safety_margin=safety_margin)
     return plot_plan(scn, p, out, truth=truth, title=f"{scn.name} (margin {safety_margin} m)")
 
 
-def plot_episode(d, out):
-    """Fig. 2 for an episode report dict: the plan on the fitted superellipses, re-planned
-    (deterministically) from the stored scenario and margin, with the true footprints dashed."""
-    from retrieval.geometry import sq_from_dict
-    from retrieval.planning import plan
-    from retrieval.scenario import Scenario
+def plot_episode(d, out, plan_result=None):
+    """Fig. 2 for an episode report dict: the plan on the fitted superellipses, with the true
+    footprints dashed.
 
+    ``plan_result``: the episode's own plan (``run_episode(..., artifacts=...)``, diagram
+    included); without it the plan is made again (deterministically) from the stored
+    scenario and margin.
+    """
     if not d.get("scenario"):
         raise ValidationError(
             "episode_json", d.get("reason"), "the episode stopped before planning: nothing to plot"
         )
     scn = Scenario.from_dict(d["scenario"])
-    p = plan(scn, safety_margin=float(d.get("safety_margin") or 0.0))
+    p = plan_result
+    if p is None or getattr(p, "diagram", None) is None:
+        p = plan(scn, safety_margin=float(d.get("safety_margin") or 0.0))
     truth = [
         sq_from_dict(s, where=f"ground_truth[{k}]")
         for k, s in enumerate((d.get("ground_truth") or {}).get("objects", {}).values())

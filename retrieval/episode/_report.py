@@ -6,6 +6,8 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
+from retrieval.tolerances import TOL
+
 __all__ = ["FAILURE_REASONS", "STAGES", "EpisodeReport", "report_from_dict", "format_summary"]
 
 # Typed failure codes, in the order the runner checks them. ``None`` means success.
@@ -36,7 +38,7 @@ STAGES = (
     "total",
 )
 
-DISPLACEMENT_TOL = 1e-3  # metres: "no other object moved more than 1 mm"
+DISPLACEMENT_TOL = TOL.displacement  # metres: "no other object moved more than 1 mm"
 
 
 def _clean(x):
@@ -77,6 +79,9 @@ class EpisodeReport:
         (``plan["margins_tried"]`` lists the default's fallbacks, if any).
     times : dict
         Seconds per stage (:data:`STAGES`).
+    times_cpu : dict
+        CPU seconds of this process per stage (``time.process_time``; on a shared machine
+        the wall times above depend on the load, these much less).
     perception : dict
         Counts and per-object errors of the fitted footprints against ground truth.
     plan : dict
@@ -105,6 +110,7 @@ class EpisodeReport:
     target: str | None = None
     safety_margin: float = 0.0
     times: dict = field(default_factory=dict)
+    times_cpu: dict = field(default_factory=dict)
     perception: dict = field(default_factory=dict)
     plan: dict = field(default_factory=dict)
     ground_truth_feasible: bool | None = None

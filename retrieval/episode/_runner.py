@@ -31,9 +31,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
+import perception
+import robots
 from retrieval.episode._report import DISPLACEMENT_TOL, EpisodeReport
+from retrieval.episode._stats import quantiles
 from retrieval.errors import PlanningFailure, ValidationError
+from retrieval.geometry import Superellipse, rot2
+from retrieval.planning import plan
+from retrieval.scenario import Scenario, load_scenario, read_mapping
+from retrieval.tolerances import TOL
+from retrieval.validation import body_clearances, densify
 
 __all__ = [
     "DEFAULT_SAFETY_MARGIN",
@@ -93,8 +103,6 @@ def resolve_scene(scene=None, seed=None, objects=None):
     ``"sq"``, ``"mesh"``, ``"mixed"``, default ``"mixed"``); None without a seed (default
     scene); or a path to a scene file (JSON/YAML written by ``robots``).
     """
-    import robots
-
     if scene is not None and not isinstance(scene, str | Path):
         return scene, getattr(scene, "name", None) or "custom"
     if scene is None:
@@ -115,9 +123,6 @@ def resolve_scene(scene=None, seed=None, objects=None):
 
 def _load_scene_file(path):
     """A robots scene file, or any 2D scenario file (turned into a shelf scene)."""
-    import robots
-    from retrieval.scenario import load_scenario, read_mapping
-
     d = read_mapping(path, "scene")
     if isinstance(d, dict) and "shelf" in d and "objects" in d:
         return robots.ShelfScene.from_dict(d)
@@ -132,8 +137,6 @@ def match_objects(true_shapes, fitted_shapes, gate=MATCH_GATE):
     -------
     list of (int, int)
     """
-    from scipy.optimize import linear_sum_assignment
-
     if not true_shapes or not fitted_shapes:
         return []
     T = np.array([s.center for s in true_shapes], float)
@@ -166,8 +169,6 @@ def _excess(a, b, n, n_ref=512):
     Nearest dense boundary sample of ``b`` (KD-tree): for convex shapes of centimetre size
     and 512 samples the overestimate is a few micrometres.
     """
-    from scipy.spatial import cKDTree
-
     pts = a.sample_boundary(n)
     out = ~b.contains(pts)
     if not out.any():
@@ -199,8 +200,6 @@ def footprint_errors(true, fitted, n_boundary=256):
 
 
 def _summarize_errors(per_object):
-    from retrieval.episode._stats import quantiles
-
     out = {}
     for key in ("center", "angle", "axes", "eps", "outward", "iou"):
         q = quantiles([e[key] for e in per_object.values()])
@@ -255,8 +254,7 @@ def planned_body(held, grasp_xy=None, tool_radius=0.0):
     Superellipse
         The body (world frame); it contains the held footprint and the tool disk.
     """
-    from perception._enclose import enclose
-    from retrieval.geometry import Superellipse
+    from perception._enclose import enclose  # pulls numba (0.8 s at import)
 
     if tool_radius <= 0:
         return held
@@ -269,7 +267,7 @@ def planned_body(held, grasp_xy=None, tool_radius=0.0):
     body = enclose(pts, [held], n_angles=12)
     # Between boundary samples a curve can bulge past the body by micrometres: a denser
     # check, and 1e-4 of relative slack.
-    s = max(1.0, float(body.gauge(held.sample_boundary(2048)).max())) * (1 + 1e-4)
+    s = max(1.0, float(body.gauge(held.sample_boundary(2048)).max())) * (1 + TOL.enclose)
     return Superellipse(body.a * s, body.b * s, body.eps, body.center, body.theta)
 
 
@@ -295,9 +293,6 @@ def build_planning_scenario(
         The planned body in the world frame (:func:`planned_body`); default the held
         object's fitted footprint. Its pose is the start.
     """
-    from retrieval.geometry import Superellipse
-    from retrieval.scenario import Scenario
-
     robot = fitted[target_index] if body is None else body
     shelf_meta = ((shelf_scenario.meta or {}).get("robots") or {}).get("shelf")
     if obstacles is None:
@@ -334,8 +329,6 @@ def follow_grasp(poses, start_fitted, start_true):
     ndarray, shape (n, 3)
         ``T_k = P_k * F_0^-1 * T_0``.
     """
-    from retrieval.geometry import rot2
-
     P = np.asarray(poses, float)
     f0 = np.asarray(start_fitted, float)
     t0 = np.asarray(start_true, float)
@@ -389,8 +382,10 @@ def _execution_dict(ex):
 
 
 def _plan(scenario, margin, **kw):
-    from retrieval.planning import plan
-
+    # Untightened: under perception error a retrieval wants clearance all along the path, not
+    # only at its bottleneck (with tightened paths seeds 14 and 42 failed: a contact and an
+    # 11 mm displacement; untightened both succeed, as at 60b6968).
+    kw.setdefault("tighten", False)
     try:
         return plan(scenario, safety_margin=margin, **kw)
     except PlanningFailure as e:
@@ -410,6 +405,11 @@ class _FailedPlan:
 
 
 # -- the episode ----------------------------------------------------------------------------
+def _clock():
+    """(wall, CPU) seconds now: stage times in both, the CPU ones for a shared machine."""
+    return time.perf_counter(), time.process_time()
+
+
 def _check_args(safety_margin, image_size):
     if safety_margin is not None and not (np.isfinite(safety_margin) and safety_margin >= 0):
         raise ValidationError("safety_margin", safety_margin, "expected metres >= 0")
@@ -434,6 +434,7 @@ def run_episode(
     planner_options=None,
     objects=None,
     depth_noise=None,
+    artifacts=None,
 ):
     """Run one retrieval episode and report it.
 
@@ -461,6 +462,10 @@ def run_episode(
     depth_noise : float, optional
         Gaussian z-noise (m) added to the depth image, seeded by the episode's seed (default
         ``perception.WRIST_DEPTH_NOISE``, 2 mm: a wrist RGB-D sensor at shelf range).
+    artifacts : dict, optional
+        Receives what the report does not carry: ``"plan"``, the robot's last plan (its
+        diagram included), once planning has run. ``retrieval episode`` draws its figure from
+        it instead of planning again.
 
     Returns
     -------
@@ -472,17 +477,15 @@ def run_episode(
     if depth_noise is not None and not (np.isfinite(depth_noise) and 0 <= depth_noise <= 0.05):
         raise ValidationError("depth_noise", depth_noise, "expected metres in [0, 0.05]")
     margin = DEFAULT_SAFETY_MARGIN if safety_margin is None else float(safety_margin)
-    times = {}
-    t_all = time.perf_counter()
+    times, times_cpu = {}, {}
+    t_all = _clock()
 
     def lap(stage, t0):
-        times[stage] = time.perf_counter() - t0
+        times[stage] = time.perf_counter() - t0[0]
+        times_cpu[stage] = time.process_time() - t0[1]
 
-    t0 = time.perf_counter()
+    t0 = _clock()
     shelf, scene_name = resolve_scene(scene, seed, objects)
-    import perception
-    import robots
-
     noise = perception.WRIST_DEPTH_NOISE if depth_noise is None else float(depth_noise)
     names = [o.name for o in shelf.objects]
     target_name = shelf.target if target is None else str(target)
@@ -504,19 +507,20 @@ def run_episode(
     base["ground_truth"]["kinds"] = kinds
 
     def finish(reason=None, detail=None, **fields):
-        times["total"] = time.perf_counter() - t_all
+        lap("total", t_all)
         return EpisodeReport(
             success=reason is None,
             reason=reason,
             detail=detail,
             times=dict(times),
+            times_cpu=dict(times_cpu),
             **base,
             **fields,
         )
 
     # The exit exists on the true geometry? (Cheap: one 2D plan. Separates perception/planner
     # failures from scenes that have no way out at all.)
-    t0 = time.perf_counter()
+    t0 = _clock()
     # Bounded: one generated scene took the planner 368 s on its true geometry; past the limit
     # feasibility is recorded as unknown (None) instead of stalling the episode.
     ref_opts = {"time_limit": REFERENCE_TIME_LIMIT, **(planner_options or {})}
@@ -530,16 +534,16 @@ def run_episode(
         gt_feasible = None
     lap("reference_plan", t0)
 
-    t0 = time.perf_counter()
+    t0 = _clock()
     with contextlib.ExitStack() as stack:
         # A batch worker's simulator is reset to this scene, not rebuilt (robots._sim.set_reuse).
         sim = stack.enter_context(robots._sim.shared_simulation(shelf))
         lap("sim_setup", t0)
-        t0 = time.perf_counter()
+        t0 = _clock()
         obs = sim.observe(w, h)
         lap("observe", t0)
 
-        t0 = time.perf_counter()
+        t0 = _clock()
         try:
             depth = obs.depth
             if noise > 0:
@@ -571,14 +575,14 @@ def run_episode(
                 ground_truth_feasible=gt_feasible,
             )
 
-        t0 = time.perf_counter()
+        t0 = _clock()
         keep, rejected = shelf_objects(fitted, shelf.shelf)
         objs = [objs[j] for j in keep]
         fitted = [fitted[j] for j in keep]
         pairs = match_objects([truth[n] for n in names], fitted)
         fit_of = {names[i]: j for i, j in pairs}
         lap("match", t0)
-        t0 = time.perf_counter()
+        t0 = _clock()
         per_obj = {names[i]: footprint_errors(truth[names[i]], fitted[j]) for i, j in pairs}
         pinfo = {
             "n_true": len(names),
@@ -646,7 +650,7 @@ def run_episode(
             shelf_scn, fitted, ti, name=scene_name, obstacles=obstacles, body=body
         )
 
-        t0 = time.perf_counter()
+        t0 = _clock()
         # Default margin: a preference, not a wall. Where the passage is too narrow for it, or
         # no route keeps it through the turns, halve it, then plan without (the report says
         # which margin was used). An explicit margin is used as given.
@@ -666,6 +670,8 @@ def run_episode(
                 break
         base["safety_margin"] = m
         lap("plan", t0)
+        if artifacts is not None:
+            artifacts["plan"] = plan
         pdict = _plan_dict(plan)
         pdict["margins_tried"] = tried
         common = {
@@ -683,7 +689,7 @@ def run_episode(
         th = tt.theta + np.pi * np.round((scn.start[2] - tt.theta) / np.pi)
         true_start = (tt.center[0], tt.center[1], th)
         exec_poses = follow_grasp(plan.poses, scn.start, true_start)
-        t0 = time.perf_counter()
+        t0 = _clock()
         ex = sim.execute_se2_path(exec_poses, video=None if video is None else str(video))
         lap("execute", t0)
 
@@ -726,9 +732,6 @@ def _contact_text(c, n):
 
 def _true_clearance(target_shape, others, exec_poses):
     """Exact min distance of the true target along the executed path to the true objects."""
-    from retrieval.geometry import Superellipse
-    from retrieval.validation import body_clearances, densify
-
     if not others:
         return None
     body = Superellipse(target_shape.a, target_shape.b, target_shape.eps)
@@ -737,7 +740,7 @@ def _true_clearance(target_shape, others, exec_poses):
 
 
 def _video_info(path):
-    import imageio_ffmpeg
+    import imageio_ffmpeg  # optional dependency (sim extra), video only
 
     n, secs = imageio_ffmpeg.count_frames_and_secs(str(path))
     return {"path": str(path), "frames": int(n), "duration_s": float(secs)}
