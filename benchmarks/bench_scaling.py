@@ -7,16 +7,21 @@ For each size n: ``--scenes`` random scenes of n non-overlapping superellipses (
 15-40 mm, random exponent and angle, the shelf object's scale) in a square whose side grows as
 sqrt(n) so the obstacle density stays at about 20 %; start and goal at opposite corners. Times
 ``build_roadmap`` (build) and ``Roadmap.query`` (query: search, orientation, smoothing and the
-final exact validation) and fits ``time ~ n^k`` by least squares on the log-log medians. Writes
-``<out>.json``, ``<out>.md`` (table) and ``<out>.png`` (plot, matplotlib Agg). Each scene runs
-in a child process under an address-space cap (``--mem-gib``, default 5): a size whose build
-needs more is reported as ``out_of_memory`` instead of exhausting the machine.
+final exact validation) and fits ``time ~ n^k`` by least squares on the log-log medians (build,
+query and their total). Writes ``<out>.json``, ``<out>.md`` (table and slopes), ``<out>.csv``
+(one row per scene) and ``<out>.png`` (the log-log cost curve, matplotlib Agg). Each scene runs
+in a child process under an address-space cap (``--mem-gib``, default 5) and reports its peak
+resident set size (``resource.getrusage``); a scene that runs out of memory is reported as
+``out_of_memory`` (with its peak) instead of exhausting the machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import json
+import resource
 import sys
 import time
 
@@ -63,27 +68,32 @@ def random_scene(n, seed):
     )
 
 
+def _peak_rss_mib():
+    """Peak resident set size of this process (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def _one(n, seed):
     """Build and query one random scene (run in a child process)."""
     from retrieval.planning import build_roadmap
 
     scn = random_scene(n, seed)
-    t0 = time.perf_counter()
-    rm = build_roadmap(scn)
-    t_build = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    p = rm.query(scn.start, scn.goal)
-    t_query = time.perf_counter() - t0
-    return {
-        "n": n,
-        "placed": len(scn.obstacles),
-        "scene": scn.name,
-        "side_m": scn.upper[0],
-        "build_s": t_build,
-        "query_s": t_query,
-        "status": p.status,
-        "reason": p.reason,
-    }
+    row = {"n": n, "placed": len(scn.obstacles), "scene": scn.name, "side_m": scn.upper[0]}
+    row.update(build_s=None, query_s=None)
+    stage = "build"
+    try:
+        t0 = time.perf_counter()
+        rm = build_roadmap(scn)
+        row["build_s"] = time.perf_counter() - t0
+        stage = "query"
+        t0 = time.perf_counter()
+        p = rm.query(scn.start, scn.goal)
+        row["query_s"] = time.perf_counter() - t0
+        row.update(status=p.status, reason=p.reason)
+    except MemoryError as e:
+        row.update(status="failure", reason=f"out_of_memory in {stage}: {e}"[:200])
+    row["peak_rss_mib"] = _peak_rss_mib()
+    return row
 
 
 def _run_child(n, seed, mem_gib, timeout):
@@ -123,6 +133,7 @@ def _run_child(n, seed, mem_gib, timeout):
         "query_s": None,
         "status": "failure",
         "reason": reason,
+        "peak_rss_mib": None,
         "mem_cap_gib": mem_gib,
         "elapsed_s": time.perf_counter() - t0,
     }
@@ -169,7 +180,7 @@ def main(argv=None):
             rows.append(row)
             print(
                 f"n={n} scene={s}: build {row['build_s']} s, query {row['query_s']} s, "
-                f"{row['status']} {row['reason'] or ''}",
+                f"peak {row['peak_rss_mib']} MiB, {row['status']} {row['reason'] or ''}",
                 file=sys.stderr,
                 flush=True,
             )
@@ -179,10 +190,16 @@ def main(argv=None):
         v = [r[key] for r in rows if r["n"] == n and r[key] is not None]
         return float(np.median(v)) if v else float("nan")
 
+    for r in rows:
+        both = r["build_s"] is not None and r["query_s"] is not None
+        r["total_s"] = r["build_s"] + r["query_s"] if both else None
     med_b = [med("build_s", n) for n in sizes]
     med_q = [med("query_s", n) for n in sizes]
+    med_t = [med("total_s", n) for n in sizes]
+    med_m = [med("peak_rss_mib", n) for n in sizes]
     kb, cb = fit_exponent(sizes, med_b)
     kq, cq = fit_exponent(sizes, med_q)
+    kt, ct = fit_exponent(sizes, med_t)
     doc = {
         "command": " ".join(sys.argv),
         "machine": machine_info(),
@@ -190,28 +207,44 @@ def main(argv=None):
         "sizes": sizes,
         "build_median_s": med_b,
         "query_median_s": med_q,
+        "total_median_s": med_t,
+        "peak_rss_median_mib": med_m,
         "build_exponent": kb,
         "query_exponent": kq,
+        "total_exponent": kt,
     }
     write_atomic(f"{args.out}.json", json.dumps(doc, indent=1))
+    keys = ["n", "scene", "placed", "build_s", "query_s", "total_s", "peak_rss_mib", "status"]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys + ["reason"], extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    write_atomic(f"{args.out}.csv", buf.getvalue())
     lines = [
         "# sq-voronoi scaling (random 2D scenes, ~20 % obstacle cover)",
         "",
         f"Command: `{doc['command']}`; machine: {doc['machine']['cpu']} "
         f"({doc['machine']['cores']} cores).",
         "",
-        "| obstacles | scenes | build median (s) | query median (s) | successes |",
-        "|---|---|---|---|---|",
+        "| obstacles | scenes | build median (s) | query median (s) | peak RSS median (MiB) "
+        "| successes |",
+        "|---|---|---|---|---|---|",
     ]
-    for n, b, q in zip(sizes, med_b, med_q, strict=True):
+    for n, b, q, mm in zip(sizes, med_b, med_q, med_m, strict=True):
         ok = sum(r["status"] == "success" for r in rows if r["n"] == n)
         cnt = sum(r["n"] == n for r in rows)
-        lines.append(f"| {n} | {cnt} | {b:.3f} | {q:.3f} | {ok}/{cnt} |")
-    failed = sorted({(r["n"], r["reason"]) for r in rows if r["build_s"] is None})
+        lines.append(f"| {n} | {cnt} | {b:.3f} | {q:.3f} | {mm:.0f} | {ok}/{cnt} |")
+    failed = sorted({(r["n"], r["reason"]) for r in rows if r["query_s"] is None})
     lines += [
         "",
-        f"Fitted exponents (time ~ n^k, over the sizes that ran): build k = {_k(kb)}, "
-        f"query k = {_k(kq)}.",
+        f"Fitted slopes of the log-log cost curve (time ~ n^k, over the sizes that ran): "
+        f"build k = {_k(kb)}, query k = {_k(kq)}, total k = {_k(kt)}. Local slopes of the "
+        "total between consecutive sizes (the curve need not be straight): "
+        + ", ".join(
+            f"{a}-{b}: {_k(fit_exponent([a, b], [ta, tb])[0])}"
+            for a, b, ta, tb in zip(sizes, sizes[1:], med_t, med_t[1:], strict=False)
+        )
+        + ".",
         "",
     ]
     for n, why in failed:
@@ -223,7 +256,8 @@ def main(argv=None):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
-    for key, med, k, c, mk in (("build", med_b, kb, cb, "o"), ("query", med_q, kq, cq, "s")):
+    curves = (("build", med_b, kb, cb, "o"), ("query", med_q, kq, cq, "s"))
+    for key, med, k, c, mk in curves + (("total", med_t, kt, ct, "^"),):
         pts = [(r["n"], r[f"{key}_s"]) for r in rows if r[f"{key}_s"] is not None]
         if pts:
             ax.scatter(*zip(*pts, strict=True), s=10, alpha=0.4, marker=mk)

@@ -2,7 +2,7 @@
 
 Each subcommand lives in the module that owns it and exposes ``register(subparsers)``; this file
 only knows their names, so ``retrieval --help`` imports nothing heavy. A subcommand module keeps
-its heavy imports (pybullet, cv2, open3d, ompl, matplotlib, ray) inside its ``run`` function.
+its heavy imports (pybullet, cv2, ompl, matplotlib, ray) inside its ``run`` function.
 
 Exit codes: 0 success, 1 the job ran but its result is a failure (e.g. no path), 2 bad input.
 """
@@ -17,9 +17,9 @@ from retrieval.errors import ValidationError
 
 # name -> module that defines register(subparsers)
 SUBCOMMANDS = {
-    "plan": "retrieval.planning._cli",
+    "plan": "retrieval._cli_plan",
     "bench": "retrieval.benchmark._cli",
-    "perceive": "perception._cli",
+    "perceive": "retrieval.episode._cli_perceive",
     "episode": "retrieval.episode._cli",
     "plot": "retrieval.episode._cli_plot",
     "batch": "retrieval.episode._cli_batch",

@@ -1,19 +1,60 @@
 """The one independent check every planner's output must pass.
 
-A path is densified (at most ``max_step`` metres and ``max_angle`` radians between checked poses)
-and the exact robot shape is tested at every pose against every original obstacle with the
-certified distance code, plus the workspace box. No planner's own success flag is trusted.
+The path is the one :func:`densify` interpolates (positions and 2D headings linearly, 3D
+orientations by slerp along the shortest arc between consecutive rows). It is checked with the
+exact robot shape against every original obstacle (certified GJK distances) and the workspace
+box. No planner's own success flag is trusted; only poses and shapes enter.
+
+Certified intervals (why a few exact distances cover the whole continuous motion)
+------------------------------------------------------------------------------------
+Let a row segment go from pose ``(p0, R0)`` to ``(p1, R1)`` with translation ``T = |p1 - p0|``
+and rotation angle ``phi`` (2D: ``|theta1 - theta0|``; 3D: the angle of ``R0^T R1``, at most
+pi). At parameter ``t`` in [0, 1] the body point with body coordinates ``b`` is
+``x(t) = p(t) + R(t) b`` with ``p`` linear and ``R(t2) = R(t1) E``, ``E`` a rotation about a
+fixed axis by ``phi |t2 - t1|`` (slerp rotates at constant rate about one axis). With
+``|b| <= rho``, the robot's bounding radius (3D: its circumradius),
+
+    |x(t2) - x(t1)| <= |p(t2) - p(t1)| + |(E - I) b| <= (T + rho phi) |t2 - t1|,
+
+since a rotation by ``alpha`` moves a point at radius ``r`` along a chord ``2 r sin(alpha/2)
+<= r alpha``. Summing over segments, the arc parameter ``s`` with ``ds = T + rho phi`` per unit
+``t`` (:func:`_motion_bound`) bounds the displacement of every body point between two path
+parameters by ``|s2 - s1|``. Every point of the body at ``s2`` is then within ``|s2 - s1|`` of a
+point of the body at ``s1``, which is at least ``f(s1)`` from every obstacle: the clearance
+``f(s)`` (body to nearest obstacle, 0 on overlap) is 1-Lipschitz in ``s``,
+``f(s) >= f(s1) - |s - s1|``; any certified lower bound of ``f(s1)`` may stand for it.
+
+Between two evaluated parameters ``a < b`` (values ``fa``, ``fb``) this gives for every ``s``
+in [a, b] ``f(s) >= max(fa - (s - a), fb - (b - s)) >= (fa + fb - (b - a)) / 2``. A stretch
+is certified free when that bound is > 0; otherwise the exact clearance is evaluated inside
+(at densified poses while there are some, then by bisection in ``s``, all stretches of a round
+in one batched query) until every stretch is certified, an evaluated pose collides, or a
+stretch shorter than ``res`` (a tenth of ``certified_tol``) is still uncertified: then the
+clearance there is below ``res`` and the path is rejected. So a path that touches or crosses
+an obstacle anywhere, also between densified poses, is never accepted. The centre point's
+clearance is 1-Lipschitz in the translation alone (``rho = 0``). The workspace box is checked
+at the densified poses (closed-form support function).
+
+The reported minima are exact to ``certified_tol`` over the densified poses: a densified pose
+is evaluated unless its Lipschitz bound is within ``certified_tol`` of the smallest exact value.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from retrieval.errors import ValidationError
-from retrieval.geometry import SQArray, distances, gauge_local, point_pair_distances, rot2
+from retrieval.geometry import SQArray, distances, gauge_local, point_pair_distances
+from retrieval.poses import DEFAULT_MAX_ANGLE, DEFAULT_MAX_STEP, densify, pose_rotations
+from retrieval.poses import as_poses as _as_poses
+from retrieval.poses import quat_mul as _quat_mul
+from retrieval.poses import relative_quats as _relative_quats
+from retrieval.poses import segment_angles as _segment_angles
+from retrieval.tolerances import TOL
 
 __all__ = [
     "densify",
@@ -23,96 +64,6 @@ __all__ = [
     "check_path",
     "path_metrics",
 ]
-
-DEFAULT_MAX_STEP = 1e-3
-DEFAULT_MAX_ANGLE = np.deg2rad(0.5)
-
-
-def _as_poses(poses, dim):
-    P = np.asarray(poses, dtype=float)
-    n = 3 if dim == 2 else 7
-    if P.ndim != 2 or P.shape[1] != n or len(P) < 1:
-        raise ValidationError("poses", f"shape {P.shape}", f"expected (n >= 1, {n})")
-    if not np.all(np.isfinite(P)):
-        raise ValidationError("poses", "non-finite", "poses must be finite")
-    if dim == 3 and np.any(np.linalg.norm(P[:, 3:], axis=1) < 1e-12):
-        raise ValidationError("poses", "zero quaternion", "quaternions must be non-zero")
-    return P
-
-
-def _quat_mul(a, b):
-    """Hamilton products of scalar-last quaternions, shapes (n, 4)."""
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    return np.stack(
-        [
-            aw * bx + bw * ax + ay * bz - az * by,
-            aw * by + bw * ay + az * bx - ax * bz,
-            aw * bz + bw * az + ax * by - ay * bx,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=1,
-    )
-
-
-def _relative_quats(P):
-    """Unit quaternions of the poses and of the rotations between consecutive ones,
-    ``q_i^-1 q_(i+1)`` (what scipy's ``R[:-1].inv() * R[1:]`` gives, without its overhead on
-    thousands of densified poses)."""
-    Q = P[:, 3:] / np.linalg.norm(P[:, 3:], axis=1, keepdims=True)
-    return Q, _quat_mul(Q[:-1] * np.array([-1.0, -1.0, -1.0, 1.0]), Q[1:])
-
-
-def _segment_angles(P, dim):
-    if dim == 2:
-        return np.abs(np.diff(P[:, 2]))
-    _, r = _relative_quats(P)
-    return 2.0 * np.arctan2(np.linalg.norm(r[:, :3], axis=1), np.abs(r[:, 3]))
-
-
-def densify(poses, dim, max_step=DEFAULT_MAX_STEP, max_angle=DEFAULT_MAX_ANGLE):
-    """Insert poses so that consecutive ones differ by <= max_step and <= max_angle.
-
-    2D headings are interpolated linearly as given (the path's own unwrapping decides the turning
-    direction); 3D orientations by slerp.
-
-    Parameters
-    ----------
-    poses : array-like, shape (n, 3) or (n, 7)
-
-    Returns
-    -------
-    ndarray, shape (m, 3) or (m, 7), starting and ending with the given poses.
-    """
-    P = _as_poses(poses, dim)
-    if len(P) == 1:
-        return P.copy()
-    step = np.linalg.norm(np.diff(P[:, :dim], axis=0), axis=1)
-    ang = _segment_angles(P, dim)
-    k = np.maximum(1, np.ceil(np.maximum(step / max_step, ang / max_angle)).astype(int))
-    seg = np.repeat(np.arange(len(k)), k)
-    t = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)) / np.repeat(k, k)
-    pos = P[seg, :dim] + t[:, None] * (P[seg + 1, :dim] - P[seg, :dim])
-    if dim == 2:
-        th = P[seg, 2] + t * (P[seg + 1, 2] - P[seg, 2])
-        out = np.column_stack([pos, th])
-    else:
-        # Slerp from each pose along the shortest rotation to the next.
-        Q, r = _relative_quats(P)
-        r = np.where(r[:, 3:] < 0, -r, r)
-        s = np.linalg.norm(r[:, :3], axis=1)
-        angle = 2.0 * np.arctan2(s, r[:, 3])
-        axis = r[:, :3] / np.where(s > 0, s, 1.0)[:, None]
-        half = 0.5 * t * angle[seg]
-        dq = np.column_stack([axis[seg] * np.sin(half)[:, None], np.cos(half)])
-        out = np.column_stack([pos, _quat_mul(Q[seg], dq)])
-    return np.vstack([out, P[-1:]])
-
-
-def pose_rotations(poses, dim):
-    """Rotation matrices of pose rows, shape (n, d, d)."""
-    P = np.asarray(poses, float)
-    return rot2(P[:, 2]) if dim == 2 else Rotation.from_quat(P[:, 3:]).as_matrix()
 
 
 def body_clearances(robot, obstacles, poses, dim):
@@ -124,7 +75,7 @@ def body_clearances(robot, obstacles, poses, dim):
     return _body_clearances(robot, obstacles, poses, dim)
 
 
-def _body_clearances(robot, obstacles, poses, dim, tol=1e-8, lower=False):
+def _body_clearances(robot, obstacles, poses, dim, tol=TOL.gjk, lower=False):
     """:func:`body_clearances` with GJK accuracy ``tol`` (relative to each pair's size);
     ``lower``: return GJK's certified lower bounds instead of its upper bounds."""
     P = np.asarray(poses, float)
@@ -156,7 +107,9 @@ class PathCheck:
     exact to ``certified_tol`` (each is the smallest exactly evaluated value, computed by GJK to
     a tenth of ``certified_tol`` (body: its certified lower bound), and every pose not evaluated
     exactly is certified to be no closer than that minus the remaining nine tenths).
-    ``n_exact`` counts the poses whose body clearance was computed exactly.
+    ``n_exact`` counts the poses whose body clearance was computed exactly (densified poses and
+    the poses bisection added between them). ``first_collision`` indexes the densified poses:
+    the first colliding one, or the one before a collision found between two of them.
     """
 
     ok: bool
@@ -211,18 +164,20 @@ def _certified_minimum(n, s, exact, tol, stride):
     return vals, lower
 
 
-def _certified_minima(n, bounds, exact, tol, stride):
+def _certified_minima(n, bounds, exact, tol, stride, continuous=None):
     """:func:`_certified_minimum` for several quantities in lockstep.
 
     Each round, ``exact(list of index arrays)`` evaluates every quantity at its own poses of
     that round (one batched distance query for all of them); each quantity's sequence of
     rounds is exactly the one :func:`_certified_minimum` would run for it alone.
+    ``continuous`` (one flag per quantity): see :func:`_uncertified`.
 
     Returns
     -------
     list of (values, lower), one per motion bound in ``bounds``.
     """
     k = len(bounds)
+    cont = [False] * k if continuous is None else list(continuous)
     vals = [np.full(n, np.nan) for _ in range(k)]
     lower = [None] * k
     first = np.unique(np.r_[np.arange(0, n, stride), n - 1])
@@ -232,12 +187,69 @@ def _certified_minima(n, bounds, exact, tol, stride):
         for q in range(k):
             if idx[q].size:
                 vals[q][idx[q]] = res[q]
-                lower[q], idx[q] = _uncertified(vals[q], bounds[q], tol)
+                lower[q], idx[q] = _uncertified(vals[q], bounds[q], tol, cont[q])
     return list(zip(vals, lower, strict=True))
 
 
-def _uncertified(vals, s, tol):
-    """Lower bounds from the exact values so far and the poses they leave uncertified."""
+def _between(D, a, t, dim):
+    """Poses at fraction ``t`` (k,) of the way from ``D[a]`` to ``D[a + 1]`` as :func:`densify`
+    interpolates them (linear positions and 2D headings, 3D slerp), shape (k, 3) or (k, 7)."""
+    A, B = D[a], D[a + 1]
+    pos = A[:, :dim] + t[:, None] * (B[:, :dim] - A[:, :dim])
+    if dim == 2:
+        return np.column_stack([pos, A[:, 2] + t * (B[:, 2] - A[:, 2])])
+    Q, r = _relative_quats(np.stack([A, B], axis=1).reshape(-1, 7))
+    Q, r = Q[0::2], r[0::2]
+    r = np.where(r[:, 3:] < 0, -r, r)
+    sn = np.linalg.norm(r[:, :3], axis=1)
+    half = t * np.arctan2(sn, r[:, 3])
+    axis = r[:, :3] / np.where(sn > 0, sn, 1.0)[:, None]
+    dq = np.column_stack([axis * np.sin(half)[:, None], np.cos(half)])
+    return np.column_stack([pos, _quat_mul(Q, dq)])
+
+
+def _bisect_stretches(D, dim, s, a, fa, fb, exact, res):
+    """Certify the motion from ``D[a]`` to ``D[a + 1]`` (adjacent densified poses whose interval
+    bound is not positive) by bisection in ``s``, all stretches of a round in one call of
+    ``exact(poses) -> certified lower clearances``.
+
+    Returns
+    -------
+    bad : ndarray of bool, shape (k,)
+        True where a collision was found or a stretch shorter than ``res`` stayed uncertified.
+    n_eval : int
+        Exact evaluations spent.
+    """
+    bad = np.zeros(len(a), bool)
+    owner = np.arange(len(a))
+    lo, hi = np.zeros(len(a)), np.ones(len(a))
+    ds = s[a + 1] - s[a]
+    n_eval = 0
+    while owner.size:
+        mid = 0.5 * (lo + hi)
+        f = exact(_between(D, a[owner], mid, dim))
+        n_eval += len(f)
+        bad[owner[f <= 0.0]] = True
+        half = 0.5 * ds[owner] * (hi - lo)
+        # Children [lo, mid] and [mid, hi]; each needs its interval bound > 0.
+        o2 = np.r_[owner, owner]
+        lo2, hi2 = np.r_[lo, mid], np.r_[mid, hi]
+        f_lo, f_hi = np.r_[fa, f], np.r_[f, fb]
+        keep = (f_lo + f_hi <= np.r_[half, half]) & (f_lo > 0.0) & (f_hi > 0.0) & ~bad[o2]
+        short = keep & (np.r_[half, half] <= res)
+        bad[o2[short]] = True
+        keep &= ~bad[o2]
+        owner, lo, hi, fa, fb = o2[keep], lo2[keep], hi2[keep], f_lo[keep], f_hi[keep]
+    return bad, n_eval
+
+
+def _uncertified(vals, s, tol, continuous=False):
+    """Lower bounds from the exact values so far and the poses they leave uncertified.
+
+    ``continuous``: also the stretches between consecutive exact poses whose interval bound
+    ``(fa + fb - (sb - sa)) / 2`` is not positive (see the module docstring) leave their
+    interior pose nearest the bound's lowest point uncertified.
+    """
     n = len(vals)
     known = np.flatnonzero(~np.isnan(vals))
     # Lower bound of every pose from the nearest exact pose on each side.
@@ -247,12 +259,26 @@ def _uncertified(vals, s, tol):
     lower = np.maximum(vals[left] - np.abs(s - s[left]), vals[right] - np.abs(s - s[right]))
     lower[known] = vals[known]
     m = np.nanmin(vals)
-    idx = np.flatnonzero(np.isnan(vals) & ((lower < m - tol) | (lower <= 0.0)))
+    need = np.isnan(vals) & ((lower < m - tol) | (lower <= 0.0))
+    if continuous and known.size > 1:
+        a, b = known[:-1], known[1:]
+        fa, fb = vals[a], vals[b]
+        gap = (fa + fb <= s[b] - s[a]) & (b - a > 1) & (fa > 0.0) & (fb > 0.0)
+        # Where the two cones of the bound meet: fa - (x - sa) = fb - (sb - x).
+        x = 0.5 * (s[a] + s[b] + fa - fb)[gap]
+        need[np.clip(np.searchsorted(s, x), a[gap] + 1, b[gap] - 1)] = True
+    idx = np.flatnonzero(need)
     if idx.size and m <= 0.0:
         # A collision is known: only poses before the first one still matter.
         first = np.flatnonzero(vals <= 0.0)[0]
         idx = idx[idx < first]
     return lower, idx
+
+
+# _ExactClearances._pairs: dense bounds up to this many pose-obstacle combinations per round,
+# else the nearest centres and a KD-tree; the upper bound of a pose from its nearest centres.
+_DENSE_PAIRS = 1 << 18
+_K_NEAR = 8
 
 
 class _ExactClearances:
@@ -271,36 +297,67 @@ class _ExactClearances:
         self.obs = SQArray.from_shapes(obstacles)
         self.r_obs = np.array([o.bounding_radius for o in obstacles])
         self.m = len(obstacles)
+        self._tree = None  # on the obstacle centres, for large scenes (see _pairs)
         # Solved pairs per quantity: sorted keys pose * m + obstacle and their normals.
         self.keys = [np.zeros(0, np.int64), np.zeros(0, np.int64)]
         self.nrms = [np.zeros((0, dim)), np.zeros((0, dim))]
 
-    def _pairs(self, idx, rot=None):
-        """Candidate (pose, obstacle) pairs: those whose lower bound (centre gap minus the
-        bounding radii) does not exceed the pose's smallest upper bound. A pair's distance is
-        at most the gap between the two boundary points on the line through the centres
-        (radial distances from the closed-form gauges); ``rot``: the body's rotations, for
-        body pairs (points otherwise)."""
+    def _bounds(self, P, io, rot):
+        """Upper and lower bounds on the distance of pairs: poses ``P`` (k, d) (the body at
+        rotations ``rot`` (k, d, d), or points for None) against obstacles ``io`` (k,). The
+        upper bound is the gap between the two boundary points on the line through the
+        centres (radial distances from the closed-form gauges), the lower one the centre gap
+        minus the bounding radii."""
         obs = self.obs
-        diff = obs.center[None] - self.D[idx, None, : self.dim]  # (n, m, d)
+        diff = obs.center[io] - P
         gap = np.linalg.norm(diff, axis=-1)
-        u = diff / np.where(gap > 0, gap, 1.0)[..., None]
-        loc = np.einsum("mji,nmj->nmi", obs.rotation, u) / obs.axes[None]
+        u = diff / np.where(gap > 0, gap, 1.0)[:, None]
+        loc = np.einsum("kji,kj->ki", obs.rotation[io], u) / obs.axes[io]
         # Radial distance 1 / gauge; a zero gauge (coincident centres, u = 0) gives none.
-        g = gauge_local(loc, np.broadcast_to(obs.eps, loc.shape[:2] + (2,)))
+        g = gauge_local(loc, obs.eps[io])
         ub = gap - 1.0 / np.where(g > 0, g, np.inf)
         reach = 0.0
         if rot is not None:
             rb = self.robot
-            loc = np.einsum("nji,nmj->nmi", rot, u) / rb.axes
-            g = gauge_local(loc, np.broadcast_to(rb.eps_array, loc.shape[:2] + (2,)))
+            loc = np.einsum("kji,kj->ki", rot, u) / rb.axes
+            g = gauge_local(loc, np.broadcast_to(rb.eps_array, (len(loc), 2)))
             ub -= 1.0 / np.where(g > 0, g, np.inf)
             reach = rb.bounding_radius
         # Padded for round-off: only ever prunes pairs provably farther than another.
-        ub = np.maximum(ub, 0.0) + 1e-9 * (gap + self.r_obs[None])
-        lb = gap - reach - self.r_obs[None]
-        ip, io = np.nonzero(lb <= np.min(ub, axis=1, keepdims=True))
-        return lb, ip, io
+        ub = np.maximum(ub, 0.0) + TOL.rel * (gap + self.r_obs[io])
+        return ub, gap - reach - self.r_obs[io]
+
+    def _pairs(self, idx, rot=None):
+        """Candidate (pose, obstacle) pairs, sorted by pose: those whose lower bound does not
+        exceed the pose's smallest upper bound (:meth:`_bounds`); ``rot``: the body's
+        rotations, for body pairs (points otherwise). Every pose keeps at least the pair of
+        its smallest upper bound. Above ``_DENSE_PAIRS`` pose-obstacle combinations the
+        smallest upper bound is taken over the ``_K_NEAR`` nearest centres (still an upper
+        bound) and the candidates come from a KD-tree on the centres: memory grows with the
+        pairs, not with poses x obstacles."""
+        n, m = len(idx), self.m
+        P = self.D[idx, : self.dim]
+        if n * m <= _DENSE_PAIRS:
+            ip, io = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+            ub, lb = self._bounds(P[ip], io, None if rot is None else rot[ip])
+            keep = lb <= ub.reshape(n, m).min(axis=1)[ip]
+            return ip[keep], io[keep]
+        if self._tree is None:
+            self._tree = cKDTree(self.obs.center)
+        k = min(m, _K_NEAR)
+        _, near = self._tree.query(P, k=k)
+        ip, io = np.repeat(np.arange(n), k), np.asarray(near).reshape(-1)
+        ub, _ = self._bounds(P[ip], io, None if rot is None else rot[ip])
+        min_ub = ub.reshape(n, k).min(axis=1)
+        reach = 0.0 if rot is None else self.robot.bounding_radius
+        radius = (min_ub + reach + self.r_obs.max()) * (1.0 + TOL.rel)
+        hits = self._tree.query_ball_point(P, radius, return_sorted=False)
+        cnt = np.fromiter((len(h) for h in hits), int, n)
+        ip = np.repeat(np.arange(n), cnt)
+        io = np.fromiter(chain.from_iterable(hits), int, int(cnt.sum()))
+        _, lb = self._bounds(P[ip], io, None if rot is None else rot[ip])
+        keep = lb <= min_ub[ip]
+        return ip[keep], io[keep]
 
     def _init(self, q, poses, io, default):
         """Warm-start directions: the normal of the nearest solved pose with that obstacle."""
@@ -330,8 +387,8 @@ class _ExactClearances:
         ib, it = idx
         dim, robot, obs = self.dim, self.robot, self.obs
         rot = pose_rotations(self.D[ib], dim)
-        lb_b, bp, bo = self._pairs(ib, rot)
-        lb_p, pp, po = self._pairs(it)
+        bp, bo = self._pairs(ib, rot)
+        pp, po = self._pairs(it)
         body_pose, pt_pose = ib[bp], it[pp]
         body = SQArray.at_poses(robot, self.D[body_pose, :dim], rot[bp])
         pts = self.D[pt_pose, :dim]
@@ -350,11 +407,17 @@ class _ExactClearances:
         res = distances(A, B, tol=self.tol, init=init, groups=groups)
         self._store(0, body_pose, bo, res.normal[:nb])
         self._store(1, pt_pose, po, res.normal[nb:])
-        out_b = np.maximum(lb_b, 0.0)
-        out_b[bp, bo] = np.maximum(res.distance[:nb] - res.gap[:nb], 0.0)
-        out_p = np.full(lb_p.shape, np.inf)
-        out_p[pp, po] = res.distance[nb:]
-        return [out_b.min(axis=1), out_p.min(axis=1)]
+        # Each pose's minimum over its candidates is its minimum over all obstacles: every
+        # other pair's lower bound exceeds an upper bound of the nearest distance.
+        out_b = np.maximum(res.distance[:nb] - res.gap[:nb], 0.0)
+        return [_pose_minima(out_b, bp, len(ib)), _pose_minima(res.distance[nb:], pp, len(it))]
+
+
+def _pose_minima(values, ip, n):
+    """Per pose, the minimum of ``values`` over its pairs (``ip`` sorted, every pose present)."""
+    if n == 0:
+        return np.zeros(0)
+    return np.minimum.reduceat(values, np.searchsorted(ip, np.arange(n)))
 
 
 def _orientation_error(scenario, pose, target, symmetric):
@@ -380,25 +443,29 @@ def check_path(
     poses,
     max_step=DEFAULT_MAX_STEP,
     max_angle=DEFAULT_MAX_ANGLE,
-    endpoint_tol=1e-6,
+    endpoint_tol=TOL.pose,
     certified_tol=None,
 ):
     """Validate a path for ``scenario`` with the exact robot body.
 
     Checks, in order: the path starts at the start pose (position and orientation) and ends at
     the goal (position, and orientation up to the body's symmetry when the goal fixes one)
-    within ``endpoint_tol``; every densified pose keeps the robot body inside the workspace box
-    and off every obstacle (distance > 0).
+    within ``endpoint_tol``; every densified pose keeps the robot body inside the workspace box;
+    the whole continuous motion keeps it off every obstacle (certified distance > 0).
 
-    Exact distances are computed at a subset of the densified poses; every other pose is
-    certified by the motion bound (no body point moves farther than the clearance at an exactly
-    evaluated neighbour), which also covers the motion *between* densified poses.
+    Exact distances are computed at a subset of the densified poses; every other pose, and the
+    motion between them, is certified by the motion bound (no body point moves farther than the
+    clearance at an exactly evaluated neighbour; derivation in the module docstring). Where
+    that does not certify the motion between two adjacent densified poses, it is bisected.
 
     Parameters
     ----------
+    max_step, max_angle : float
+        The densified poses: the reported minima are over them, ``first_collision`` and
+        ``n_checked`` index and count them.
     certified_tol : float, optional
         Accuracy of the reported minimum clearances; default 1e-3 of the robot's shortest
-        semi-axis.
+        semi-axis. A motion whose clearance cannot be certified above a tenth of it is rejected.
 
     Returns
     -------
@@ -413,19 +480,21 @@ def check_path(
         _orientation_error(
             scenario, P[0], scenario.start[dim:] if dim == 3 else scenario.start[2], False
         )
-        > 1e-6
+        > TOL.pose
     ):
         fail.append("does not start at the start orientation")
     if np.linalg.norm(P[-1, :dim] - scenario.goal_position) > endpoint_tol:
         fail.append("does not end at the goal")
     elif scenario.goal_orientation is not None and (
-        _orientation_error(scenario, P[-1], scenario.goal_orientation, True) > 1e-6
+        _orientation_error(scenario, P[-1], scenario.goal_orientation, True) > TOL.pose
     ):
         fail.append("does not end at the goal orientation")
     D = densify(P, dim, max_step, max_angle)
     n = len(D)
     robot = scenario.robot
-    tol = 1e-3 * float(np.min(robot.axes)) if certified_tol is None else float(certified_tol)
+    tol = (
+        TOL.clearance * float(np.min(robot.axes)) if certified_tol is None else float(certified_tol)
+    )
     # Workspace: the body's extent along each box axis must stay inside (closed-form support
     # function; the body is centrally symmetric, so its extent is centre -/+ the same value).
     body = SQArray.at_poses(robot, np.zeros((n, dim)), pose_rotations(D, dim))
@@ -435,7 +504,7 @@ def check_path(
         e[:, k] = 1.0
         h = body.support_values(e)
         inside &= (D[:, k] + h <= scenario.upper[k]) & (D[:, k] - h >= scenario.lower[k])
-    stride = max(1, int(np.ceil(np.min(robot.axes) / max(max_step, 1e-12))))
+    stride = max(1, int(np.ceil(np.min(robot.axes) / max(max_step, TOL.zero))))
     if scenario.obstacles:
         s_body = _motion_bound(D, dim, robot.bounding_radius)
         # GJK needs to be accurate only to a tenth of the reported accuracy (the rest is the
@@ -444,16 +513,34 @@ def check_path(
         size = max(
             float(np.max(robot.axes)), max(float(np.max(o.axes)) for o in scenario.obstacles)
         )
-        gjk_tol = max(1e-8, 0.1 * tol / size)
+        gjk_tol = max(TOL.gjk, 0.1 * tol / size)
 
         exact = _ExactClearances(robot, scenario.obstacles, D, dim, gjk_tol)
         (vals, _), (pvals, _) = _certified_minima(
-            n, [s_body, _motion_bound(D, dim, 0.0)], exact, 0.9 * tol, stride
+            n, [s_body, _motion_bound(D, dim, 0.0)], exact, 0.9 * tol, stride, (True, False)
         )
         min_body = float(np.nanmin(vals))
         min_point = float(np.nanmin(pvals))
         n_exact = int(np.sum(~np.isnan(vals)))
         collide = vals <= 0.0
+        # Adjacent densified poses whose interval bound is not positive (before any collision):
+        # their motion is bisected; a collision inside is reported at the earlier pose.
+        known = np.flatnonzero(~np.isnan(vals))
+        a, b = known[:-1], known[1:]
+        gap = (b == a + 1) & (vals[a] > 0.0) & (vals[b] > 0.0)
+        gap &= vals[a] + vals[b] <= s_body[b] - s_body[a]
+        if collide.any():
+            gap &= a < np.argmax(collide)
+        if gap.any():
+
+            def off_grid(X):
+                ev = _ExactClearances(robot, scenario.obstacles, X, dim, gjk_tol)
+                return ev([np.arange(len(X)), np.zeros(0, int)])[0]
+
+            a = a[gap]
+            bad, k = _bisect_stretches(D, dim, s_body, a, vals[a], vals[a + 1], off_grid, 0.1 * tol)
+            n_exact += k
+            collide[a[bad]] = True
     else:
         min_body = min_point = np.inf
         n_exact = 0
@@ -474,7 +561,7 @@ def check_path(
     )
 
 
-def _point_clearance(obstacles, pts, tol=1e-8):
+def _point_clearance(obstacles, pts, tol=TOL.gjk):
     """Distance from each point to the nearest obstacle, pruned by bounding spheres, shape (n,)."""
     S = SQArray.from_shapes(obstacles)
     radii = np.array([o.bounding_radius for o in obstacles])

@@ -1,18 +1,11 @@
 #!/usr/bin/env bash
-# One-time (idempotent) set-up on a fresh Debian machine: system libraries, a virtualenv in .venv,
-# the package with every extra, and perception's compiled kernels. Re-running is cheap: pip is
-# skipped while pyproject.toml is unchanged since the last successful install, and the kernels
-# load from their cache (a few seconds; compiling them on a fresh clone takes about a minute).
+# One-time (idempotent) set-up on a fresh Debian machine: a virtualenv in .venv, the package with
+# every extra (wheels only: no system library is needed), and the compiled kernels. Re-running
+# is cheap: pip is skipped while pyproject.toml is unchanged since the last successful install,
+# and the kernels load from their cache (a few seconds; compiling them on a fresh clone takes
+# about a minute).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-
-# open3d's wheel links against libusb; OpenCV-headless and pybullet need nothing else here.
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
-    if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
-    export DEBIAN_FRONTEND=noninteractive
-    $SUDO apt-get update -qq
-    $SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null
-fi
 
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then

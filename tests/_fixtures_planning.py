@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from retrieval.geometry import Superellipse
+from retrieval.geometry import Superellipse, Superquadric
 from retrieval.scenario import Scenario
 
 
@@ -169,7 +169,7 @@ def independent_check_3d(scn, poses, n_boundary=800, step=0.04, ang=0.02):
 
 def random_scene_3d(seed, n_obstacles=10):
     """A random 20 x 20 x 10 m scene for the drone, drawn from ``seed``."""
-    from retrieval.planning._scenes import _random_3d
+    from retrieval.scenes._builtin import _random_3d
 
     return _random_3d(
         f"random3d-{seed}",
@@ -317,3 +317,35 @@ def wall_touching_start_scene():
     """A 0.1 x 0.03 m robot centred 0.1 m from the wall x = 0 of an empty 1 x 1 m workspace,
     its long axis along the wall's normal: the body touches the wall."""
     return scene_2d([], [0.1, 0.5, 0.0], [0.6, 0.5, 0.0], robot=(0.1, 0.03, 1.0), name="wall")
+
+
+def tunnel_scene(slack=1.3):
+    """A wall of four overlapping blocks across a 12 x 6 x 5 m room with one tunnel through
+    it, ``slack`` times the drone's cross-section (0.38 x 0.16 m) wide and high, offset from
+    the room's middle: overlapping blocks merge into one Voronoi region, so no roadmap edge
+    enters the tunnel, and only a level attitude with the long axis along it fits."""
+    axes = (0.43, 0.19, 0.08)
+    w, h = slack * 2 * axes[1], slack * 2 * axes[2]
+    yc, zc, x0, x1, e = 2.2, 1.6, 5.5, 6.3, 0.1
+    Y, Z = 6.0, 5.0
+
+    def block(lo, hi):
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        return Superquadric(tuple((hi - lo) / 2), 0.1, 0.1, tuple((hi + lo) / 2))
+
+    wall = (
+        block((x0, -e, -e), (x1, yc - w / 2, Z + e)),
+        block((x0, yc + w / 2, -e), (x1, Y + e, Z + e)),
+        block((x0, yc - w / 2 - e, -e), (x1, yc + w / 2 + e, zc - h / 2)),
+        block((x0, yc - w / 2 - e, zc + h / 2), (x1, yc + w / 2 + e, Z + e)),
+    )
+    return Scenario(
+        f"tunnel-{slack:g}",
+        3,
+        (0.0, 0.0, 0.0),
+        (12.0, Y, Z),
+        Superquadric(axes, 1.0, 1.0),
+        (2.0, 4.0, 3.5, 0.0, 0.0, 0.0, 1.0),
+        (10.0, 3.0, 3.0),
+        wall,
+    )

@@ -275,16 +275,18 @@ def test_interrupted_run_resumes_skipping_finished_keys(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("name", ["rrtconnect", "rrtstar", "ga"])
 def test_sampling_planners_return_scored_results(name):
+    # A 6 cm slot for a 2 cm wide body: each baseline solves it (seeded; the GA stops at its
+    # generation cap, well inside its time limit) and the independent check confirms the path.
     scn = slot_2d(gap=0.06).replace(start=(0.08, 0.15, 0.0))
     opts = {"generations": 30} if name == "ga" else {"target_clearance": 0.0}
-    r = get_planner(name)(scn, time_limit=3.0, seed=0, **opts)
-    assert isinstance(r, PlannerResult) and r.status in ("success", "failure")
+    r = get_planner(name)(scn, time_limit=10.0 if name == "ga" else 3.0, seed=0, **opts)
+    assert isinstance(r, PlannerResult) and r.status == "success", r.reason
     s = score(scn, r)
-    if r.poses is not None:
-        assert r.poses.shape[1] == 3
-    if s["success"]:
-        assert s["min_body_clearance"] > 0 and s["arc_length"] >= 0.34 - 1e-9
-    if name == "rrtstar" and r.ok:
+    assert r.poses.shape[1] == 3
+    assert s["success"] and s["validated"]
+    # The straight line from start to goal is 0.34 m: no path is shorter.
+    assert s["min_body_clearance"] > 0 and s["arc_length"] >= 0.34 - 1e-9
+    if name == "rrtstar":
         assert 0 < r.info["first_solution_s"] <= r.time_s
         # target 0 is reached by the first validated snapshot
         assert r.info["time_to_target_clearance_s"] is not None

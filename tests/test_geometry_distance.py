@@ -132,6 +132,25 @@ def test_pairwise_is_the_batched_form_of_distance():
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_pairwise_within_max_distance_finds_every_close_pair(dim):
+    """The KD-tree pruned form (for scenes too large for all n^2 pairs) keeps every pair closer
+    than ``max_distance``, with the distances of the all-pairs batch, in its order."""
+    rng = np.random.default_rng(40 + dim)
+    make = random_superellipse if dim == 2 else random_superquadric
+    shapes = [make(rng, scale=0.1, spread=1.5 if dim == 2 else 0.8) for _ in range(60)]
+    md = 0.15
+    full_pairs, full = pairwise_distances(shapes)
+    pairs, res = pairwise_distances(shapes, max_distance=md)
+    close = full_pairs[full.distance < md]
+    assert len(close) >= 10 and len(pairs) < len(full_pairs)
+    code = lambda p: p[:, 0] * len(shapes) + p[:, 1]  # noqa: E731
+    assert np.all(np.diff(code(pairs)) > 0)
+    assert np.isin(code(close), code(pairs)).all()
+    at = np.searchsorted(code(full_pairs), code(pairs))
+    np.testing.assert_allclose(res.distance, full.distance[at], rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 def test_point_distances_match_dense_boundary(dim):
     rng = np.random.default_rng(21 + dim)
     make = random_superellipse if dim == 2 else random_superquadric

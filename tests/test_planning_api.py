@@ -60,7 +60,7 @@ def test_shortcut_does_not_lengthen_and_reports_turning():
     off = plan(scn, smoothing=False, shortcut=False)
     assert on.ok and off.ok
     assert on.arc_length <= off.arc_length + 1e-9
-    assert on.total_turning >= 0 and np.isfinite(on.total_turning)
+    assert on.total_turning == pytest.approx(np.abs(np.diff(on.poses[:, 2])).sum())
     assert on.smoothing in ("shortcut", "raw")
 
 

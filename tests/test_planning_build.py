@@ -296,3 +296,38 @@ def test_voxel_path_of_core_distance_changes_no_result(case, monkeypatch):
         ]
     for a, b in zip(out["voxels"], out["plain"], strict=True):
         assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_centre_pairs_from_the_tree_equal_the_dense_test(dim):
+    """The chunked KD-tree path of the pre-filter's candidate pairs (used above DENSE_PAIRS_MAX,
+    where the dense arrays would not fit) finds exactly the brute-force pairs."""
+    from retrieval.planning import _prefilter
+
+    rng = np.random.default_rng(dim)
+    x = rng.uniform(0, 10, (3 * _prefilter._CHUNK // 2, dim))  # two chunks
+    c = rng.uniform(0, 10, (400, dim))
+    r = rng.uniform(0.01, 0.5, 400)
+    ip, io = _prefilter.centre_pairs(x, c, r, dense_max=0)
+    d2 = ((x[:, None] - c[None]) ** 2).sum(-1)
+    jp, jo = np.nonzero(d2 <= r[None] ** 2)
+    assert len(jp) > 1000
+    np.testing.assert_array_equal(ip, jp)
+    np.testing.assert_array_equal(io, jo)
+
+
+def test_segment_clearance_in_blocks_equals_one_batch(monkeypatch):
+    """Large edge sets are evaluated in blocks of segments (bounded memory): the same minima,
+    argmin points and nearest obstacles as one batch, also when one segment exceeds a block."""
+    from retrieval.planning import _graph
+
+    scn = random_scene_2d(7)
+    field = ClearanceField(scn.obstacles, 0.01, scn.lower, scn.upper, 0.01, 0.003, 0.09)
+    rng = np.random.default_rng(7)
+    a = rng.uniform(scn.lower, scn.upper, (40, 2))
+    b = rng.uniform(scn.lower, scn.upper, (40, 2))
+    whole = segment_clearance(field, a, b, 0.002)
+    monkeypatch.setattr(_graph, "_BLOCK_SAMPLES", 200)
+    blocks = segment_clearance(field, a, b, 0.002)
+    for x, y in zip(whole, blocks, strict=True):
+        np.testing.assert_array_equal(x, y)

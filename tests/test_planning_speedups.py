@@ -258,7 +258,7 @@ def test_queries_restore_the_roadmap_and_repeat_exactly(name):
     np.testing.assert_array_equal(again.poses, first.poses)
     if first.ok:
         # The plan is certified by the exact check on its own.
-        chk = check_path(scn, first.poses, max_step=rm.options["max_step"])
+        chk = check_path(scn, first.poses, max_step=rm.options.max_step)
         assert chk.ok
 
 

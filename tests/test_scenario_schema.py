@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from retrieval.errors import ValidationError
-from retrieval.geometry import Superellipse
+from retrieval.geometry import Superellipse, Superquadric
 from retrieval.planning import BUILTIN_SCENARIOS, builtin_scenario
 from retrieval.scenario import (
     ANGLE_MAX,
@@ -111,6 +111,8 @@ MALFORMED = {
         "got a string",
     ),
     "bool-dim": (_edit(B2, ["dim"], True), "dim", "got a boolean"),
+    # True == 1 in Python: a boolean must not pass for the format version 1
+    "bool-format-version": (_edit(B2, ["format_version"], True), "format_version", "got a boolean"),
     "name-not-string": (_edit(B2, ["name"], 7), "name", "expected a string"),
     # magnitudes
     "huge-semi-axis": (_edit(B2, ["obstacles", 0, "a"], 1e308), "obstacles[0].a", "<= 17320.5"),
@@ -349,6 +351,12 @@ LIMITS = {
         "obstacles[0].center",
         "grown by its size",
     ),
+    "center-box-below": (
+        _scn(obstacles=[_obs(center=[5.0, -10.0])]),
+        _scn(obstacles=[_obs(center=[5.0, -10.0 * (1 + 1e-9)])]),
+        "obstacles[0].center",
+        "grown by its size",
+    ),
     "start-box": (
         _scn(start=[-10.0, 5.0, 0.0]),
         _scn(start=[-10.0 * (1 + 1e-9), 5.0, 0.0]),
@@ -435,6 +443,48 @@ def test_limits_bind_scenarios_built_in_code_too():
         with pytest.raises(ValidationError) as e:
             ok.replace(**change)
         assert e.value.field == field, (change, str(e.value))
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"start": (float("nan"), 0.1, 0.0)}, "start"),
+        ({"goal": (0.9, float("inf"))}, "goal"),
+        ({"workspace_lower": (0.0, -float("inf"))}, "workspace.lower"),
+    ],
+)
+def test_scenarios_built_in_code_refuse_non_finite_numbers(change, field):
+    # The file reader's schema refuses NaN and infinities first; built in code, only the
+    # Scenario's own check stands between them and the planner.
+    ok = Scenario(
+        "s", 2, (0, 0), (1, 1), Superellipse(0.035, 0.01, 1.0), (0.1, 0.1, 0.0), (0.9, 0.9)
+    )
+    with pytest.raises(ValidationError) as e:
+        ok.replace(**change)
+    assert e.value.field == field and "finite" in str(e.value)
+
+
+def test_obstacle_heading_is_bounded_for_scenarios_built_in_code_too():
+    ok = Scenario(
+        "s", 2, (0, 0), (1, 1), Superellipse(0.035, 0.01, 1.0), (0.1, 0.1, 0.0), (0.9, 0.9)
+    )
+    inside = Superellipse(0.05, 0.05, 1.0, (0.5, 0.5), ANGLE_MAX)
+    assert ok.replace(obstacles=(inside,)).obstacles[0].theta == ANGLE_MAX
+    outside = Superellipse(0.05, 0.05, 1.0, (0.5, 0.5), -ANGLE_MAX * (1 + 1e-9))
+    with pytest.raises(ValidationError) as e:
+        ok.replace(obstacles=(outside,))
+    assert e.value.field == "obstacles[0].theta" and "<= 1000 rad" in str(e.value)
+
+
+@pytest.mark.parametrize("where", ["start", "goal"])
+def test_3d_scenarios_built_in_code_bound_quaternion_components(where):
+    robot = Superquadric((0.6, 0.6, 0.2), 1.0, 1.0)
+    pose = (5.0, 5.0, 5.0, 0.0, 0.0, 0.0, 1.0)
+    ok = Scenario("s", 3, (0, 0, 0), (10, 10, 10), robot, pose, pose)
+    big = (5.0, 5.0, 5.0, 0.0, 0.0, QUAT_MAX * (1 + 1e-9), 1.0)
+    with pytest.raises(ValidationError) as e:
+        ok.replace(**{where: big})
+    assert e.value.field == where and f"<= {QUAT_MAX:g}" in str(e.value)
 
 
 # -- what is accepted ---------------------------------------------------------------------------
@@ -552,3 +602,18 @@ def test_schema_states_the_limits():
     for limit in (EXTENT_MAX, SCALE_RATIO_MAX, OFFSET_RATIO_MAX):
         assert f"{limit:g}" in comment
     assert np.isclose(SEMI_AXIS_MAX, math.sqrt(3) * EXTENT_MAX)
+
+
+def test_the_robot_is_written_without_a_pose_of_its_own():
+    # Its pose is `start`: a centre or heading written beside it would be a second, ignored one.
+    assert set(_base("t-block-2d")["robot"]) == {"shape", "a", "b", "eps"}
+    assert set(_base("pillars-3d")["robot"]) == {"shape", "axes", "eps"}
+
+
+def test_a_long_bad_value_is_abbreviated_in_its_one_line_message():
+    bad = _edit(B2, ["obstacles", 0, "center"], [0.1] * 50)
+    with pytest.raises(ValidationError) as e:
+        Scenario.from_dict(bad)
+    msg = str(e.value)
+    assert e.value.field == "obstacles[0].center" and "got 50 items" in msg
+    assert "\n" not in msg and " ..." in msg and len(msg) < 160, msg

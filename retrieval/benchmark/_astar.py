@@ -27,8 +27,10 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from retrieval.errors import ValidationError
 from retrieval.planning._collision import BodyChecker, resolution
 from retrieval.planning._result import PlannerResult
+from retrieval.tolerances import TOL
 
 __all__ = ["plan_astar", "default_orientations"]
 
@@ -55,7 +57,7 @@ def default_orientations(start_quat, robot=None):
         rel += [Rotation.from_euler("z", a) for a in (np.pi / 4, np.pi / 2, -np.pi / 4)]
     out = [q0.as_quat()]
     for r in rel:
-        if (q0.inv() * r).magnitude() > 1e-6:
+        if (q0.inv() * r).magnitude() > TOL.parallel:
             out.append(r.as_quat())
     return np.array(out)
 
@@ -99,8 +101,6 @@ def plan_astar(
     """
     t0 = time.perf_counter()
     if edge_check not in ("certified", "exact"):
-        from retrieval.errors import ValidationError
-
         raise ValidationError("edge_check", edge_check, "expected 'certified' or 'exact'")
     lazy_exact = edge_check == "exact"
     d = scenario.dim
@@ -210,9 +210,6 @@ def plan_astar(
     info["lattice_build_s"] = time.perf_counter() - t0
     if time.perf_counter() - t0 > time_limit:
         return PlannerResult("failure", "timeout", None, time.perf_counter() - t0, info)
-
-    def cell_of(idx):
-        return idx % ncell, idx // ncell
 
     goal_pos = scenario.goal_position
     goal_ori = scenario.goal_orientation

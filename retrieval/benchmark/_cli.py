@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import json
+import shlex
+import sys
+
+from retrieval.benchmark._report import render_csv, render_markdown, write_ompl_logs
+from retrieval.benchmark._runner import run_benchmark
+from retrieval.scenario import write_atomic
 
 HELP = """Examples:
   retrieval bench --suite paper-2d --planners sq-voronoi,astar,rrtstar,ga --trials 20 \\
@@ -14,8 +21,6 @@ Rerunning with the same --json resumes an interrupted run."""
 
 def _option(text):
     # planner.key=value, value parsed as JSON when possible (numbers, true/false, strings)
-    import json
-
     if "=" not in text or "." not in text.split("=", 1)[0]:
         raise argparse.ArgumentTypeError(f"expected PLANNER.KEY=VALUE, got {text!r}")
     lhs, val = text.split("=", 1)
@@ -74,13 +79,6 @@ def register(subparsers):
 
 
 def run(args):
-    import shlex
-    import sys
-
-    from retrieval.benchmark._report import render_csv, render_markdown, write_ompl_logs
-    from retrieval.benchmark._runner import run_benchmark
-    from retrieval.scenario import write_atomic
-
     planners = [x for item in args.planners for x in item.replace(",", " ").split()]
     options = {}
     for planner, key, value in args.option:

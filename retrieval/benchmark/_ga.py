@@ -19,6 +19,8 @@ from scipy.spatial.transform import Rotation
 
 from retrieval.planning._collision import BodyChecker, resolution
 from retrieval.planning._result import PlannerResult
+from retrieval.tolerances import TOL
+from retrieval.validation import pose_rotations
 
 __all__ = ["plan_ga"]
 
@@ -87,7 +89,7 @@ def plan_ga(
     margin=None,
 ):
     """GA over via-poses with pygad; see the module docstring."""
-    import pygad
+    import pygad  # optional dependency (bench extra), the GA baseline only
 
     t0 = time.perf_counter()
     d = scenario.dim
@@ -131,10 +133,8 @@ def plan_ga(
         S = _sample(rows, d, samples)
         pop, m, k = S.shape
         flat = S.reshape(-1, k)
-        from retrieval.validation import pose_rotations
-
         c = np.minimum(
-            checker.lower_bound(flat, cutoff=checker.margin + 1e-12),
+            checker.lower_bound(flat, cutoff=checker.margin + TOL.zero),
             checker.wall_clearance(flat[:, :d], pose_rotations(flat, d)),
         ).reshape(pop, m)
         depth = np.clip(checker.margin - c, 0.0, None)

@@ -6,7 +6,11 @@ import time
 
 import numpy as np
 
+from retrieval.benchmark._astar import plan_astar
+from retrieval.benchmark._ga import plan_ga
+from retrieval.planning import plan
 from retrieval.planning._collision import resolution, sphere_robot
+from retrieval.planning._ompl import plan_ompl
 from retrieval.planning._result import PlannerResult
 
 __all__ = ["sq_voronoi", "astar", "rrtstar", "rrtconnect", "bitstar", "ga", "sphere"]
@@ -19,8 +23,6 @@ def sq_voronoi(
 
     ``seed`` is unused: the method is deterministic.
     """
-    from retrieval.planning import plan
-
     step, angle = resolution(scenario)
     t0 = time.perf_counter()
     p = plan(
@@ -47,15 +49,11 @@ def sq_voronoi(
 
 def astar(scenario, *, time_limit=10.0, seed=0, **options):
     """A* on the SE(2) / (x, y, z) x orientations lattice (see ``_astar``)."""
-    from retrieval.benchmark._astar import plan_astar
-
     return plan_astar(scenario, time_limit=time_limit, seed=seed, **options)
 
 
 def _ompl(name):
     def fn(scenario, *, time_limit=10.0, seed=0, **options):
-        from retrieval.planning._ompl import plan_ompl
-
         return plan_ompl(scenario, planner=name, time_limit=time_limit, seed=seed, **options)
 
     fn.__name__ = name
@@ -70,8 +68,6 @@ bitstar = _ompl("bitstar")
 
 def ga(scenario, *, time_limit=10.0, seed=0, **options):
     """Genetic algorithm over via-poses with pygad (see ``_ga``)."""
-    from retrieval.benchmark._ga import plan_ga
-
     return plan_ga(scenario, time_limit=time_limit, seed=seed, **options)
 
 
@@ -84,12 +80,8 @@ def sphere(scenario, *, time_limit=10.0, seed=0, base="astar", **options):
     """
     body = sphere_robot(scenario.robot)
     if base == "astar":
-        from retrieval.benchmark._astar import plan_astar
-
         r = plan_astar(scenario, time_limit=time_limit, seed=seed, robot=body, **options)
     else:
-        from retrieval.planning._ompl import plan_ompl
-
         r = plan_ompl(
             scenario, planner=base, time_limit=time_limit, seed=seed, robot=body, **options
         )

@@ -7,6 +7,8 @@ import io
 import math
 from pathlib import Path
 
+import numpy as np
+
 from retrieval.benchmark._metrics import METRIC_KEYS
 from retrieval.benchmark._paper import PAPER_METHOD, PAPER_SCENE, PAPER_TABLES
 from retrieval.scenario import write_atomic
@@ -126,8 +128,6 @@ def _paper_table(key):
 
 def _stage_medians(doc, scene):
     """Median seconds per sq-voronoi stage over the scene's successful trials."""
-    import numpy as np
-
     rs = [
         r
         for r in doc["records"]

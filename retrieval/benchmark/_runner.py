@@ -13,6 +13,7 @@ import platform
 import subprocess
 import sys
 import time
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from retrieval.benchmark._registry import get_planner
 from retrieval.benchmark._trials import trial_scenarios
 from retrieval.errors import ValidationError
 from retrieval.planning._collision import resolution
+from retrieval.planning._result import PlannerResult
 from retrieval.scenario import Scenario, load_scenario, write_atomic
 
 __all__ = ["SUITES", "resolve_scenes", "run_benchmark", "summarize", "machine_info", "FORMAT"]
@@ -71,8 +73,6 @@ def machine_info():
     versions = {"python": platform.python_version(), "numpy": np.__version__}
     for mod in ("scipy", "ompl", "pygad"):
         try:
-            from importlib.metadata import version
-
             versions[mod] = version(mod)
         except Exception:  # noqa: BLE001 - a missing optional package is simply not listed
             pass
@@ -213,7 +213,7 @@ def run_benchmark(
     keep_poses : bool
         Store each path in the records (large).
     """
-    from tqdm import tqdm
+    from tqdm import tqdm  # 13 ms at import: `retrieval plan` imports this package too
 
     if int(trials) < 1:
         raise ValidationError("trials", trials, "need at least 1")
@@ -272,8 +272,6 @@ def run_benchmark(
                 except ValidationError:
                     raise
                 except Exception as e:  # noqa: BLE001 - one crashing baseline must not end the run
-                    from retrieval.planning._result import PlannerResult
-
                     res = PlannerResult("failure", f"crash: {type(e).__name__}: {e}", None, 0.0, {})
                 rec = {
                     "scene": scn.name,

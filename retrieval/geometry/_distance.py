@@ -15,9 +15,10 @@ from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from retrieval.errors import ValidationError
-from retrieval.geometry._superquadric import dual_exponent
+from retrieval.geometry._superquadric import _dual_cols, dual_exponent
 
 __all__ = [
     "SQArray",
@@ -432,28 +433,6 @@ class _Support:
         return out
 
 
-def _dual_cols(w, q, qm1, qinv, norm=False):
-    """Maximizer over the unit lp ball of ``y . w`` for 2-row columns ``w`` (2, m), as in
-    ``_superquadric._dual_cols`` (max-scaled so that large exponents neither over- nor
-    underflow); with ``norm`` also the dual norm (m,).
-
-    ``y = sign(w) t^(q-1) S^(1/q - 1)`` with ``t = |w| / max|w|`` and ``S = t0^q + t1^q`` in
-    ``[1, 2]``: no power of a number within round-off of 1 to a huge exponent, so ``eps`` near 2
-    stays accurate and ``q = inf`` (``eps = 2``, ``qm1 = inf``, ``qinv = 0``) gives a vertex, or
-    on a tie the edge midpoint, never the outside point ``(1, 1)``.
-    """
-    a = np.abs(w)
-    mx = np.maximum(a[0], a[1])
-    t = a / np.where(mx > 0, mx, 1.0)
-    tq = t**q
-    S = tq[0] + tq[1]
-    s = S**qinv
-    y = np.copysign(t**qm1 * (s / np.where(S > 0, S, 1.0)), w)
-    if norm:
-        return y, mx * s
-    return y
-
-
 def _gjk(sup_a, sup_b, v0, scale, tol=1e-8, max_iter=128, groups=None):
     """Batched GJK on :class:`_Support` mappings; ``v0`` (m, d) the first search direction.
 
@@ -617,14 +596,19 @@ def distances(shapes_a, shapes_b, tol=1e-8, init=None, groups=None):
     return _pair_result(A, B, idx, idx, tol, init, groups)
 
 
-def pairwise_distances(shapes, pairs=None, tol=1e-8):
+def pairwise_distances(shapes, pairs=None, tol=1e-8, max_distance=None):
     """Distances of all pairs ``i < j`` of one scene (or the given pairs) in one batch.
 
     Parameters
     ----------
     shapes : sequence of SQs or :class:`SQArray`
     pairs : array-like, shape (m, 2), optional
-        Default: every ``i < j``.
+        Default: every ``i < j`` (with ``max_distance``: those that can be that close).
+    max_distance : float, optional
+        Only the pairs ``i < j`` whose bounding spheres (radius ``|semi-axes|``, which holds
+        every convex SQ) come within ``max_distance``, found with a KD-tree on the centres:
+        every pair closer than ``max_distance`` is among them, in the default order, and the
+        memory grows with the pairs found, not with ``n^2``. Ignored when ``pairs`` is given.
 
     Returns
     -------
@@ -632,7 +616,19 @@ def pairwise_distances(shapes, pairs=None, tol=1e-8):
     result : DistanceResult
     """
     S = _as_array(shapes, "shapes")
-    if pairs is None:
+    if pairs is None and max_distance is not None:
+        md = float(max_distance)
+        if not np.isfinite(md) or md < 0:
+            raise ValidationError("max_distance", max_distance, "must be finite and >= 0")
+        rad = np.linalg.norm(S.axes, axis=1)
+        found = cKDTree(S.center).query_pairs(md + 2.0 * float(rad.max()), output_type="ndarray")
+        i, j = np.sort(found.reshape(-1, 2), axis=1).T
+        gap = np.linalg.norm(S.center[i] - S.center[j], axis=1) - rad[i] - rad[j]
+        keep = gap <= md * (1.0 + 1e-9) + 1e-12
+        i, j = i[keep], j[keep]
+        order = np.lexsort((j, i))
+        pairs = np.stack([i[order], j[order]], axis=1)
+    elif pairs is None:
         pairs = np.array(list(combinations(range(len(S)), 2)), dtype=int).reshape(-1, 2)
     pairs = np.asarray(pairs, dtype=int).reshape(-1, 2)
     if pairs.size == 0:

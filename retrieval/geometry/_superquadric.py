@@ -44,30 +44,12 @@ EPS_MAX = 2.0
 _LOG_F_MAX = 700.0
 
 
-def _lp_norm(v, p, axis=-1):
-    """Stable lp norm along ``axis`` (max-scaled so that large p neither over- nor underflows)."""
-    if axis == -1 and np.shape(v)[-1] <= 3:
-        return _lp_norm_last(v, p)
-    a = np.abs(v)
-    m = np.max(a, axis=axis, keepdims=True)
-    safe = np.where(m > 0, m, 1.0)
-    s = np.sum((a / safe) ** p, axis=axis, keepdims=True) ** (1.0 / p)
-    return np.squeeze(m * s, axis=axis)
-
-
-def _lp_norm_last(v, p):
-    """:func:`_lp_norm` over a short last axis (``p`` with a trailing axis of length 1)."""
-    p = np.asarray(p, float)
-    v = np.asarray(v)
-    return _lp_cols([v[..., i] for i in range(v.shape[-1])], p[..., 0] if p.ndim else p)
-
-
 def _lp_cols(cols, p):
-    """:func:`_lp_norm` of the vectors whose coordinates are ``cols`` (``p`` without the axis).
+    """Stable lp norm of the vectors whose coordinates are ``cols`` (``p`` broadcasting
+    against them), max-scaled so that large ``p`` neither over- nor underflows.
 
-    The same operations in the same order as the axis reduction (bit-identical results),
-    without the reductions and keepdims broadcasts along an axis of length 2 or 3 that
-    dominated the cost of small-array calls.
+    Written column by column: no reductions and keepdims broadcasts along an axis of length
+    2 or 3, which dominated the cost of small-array calls.
     """
     if all(np.ndim(c) == 0 for c in cols):
         # numpy's 0-d arithmetic takes other code paths (last-bit differences): keep arrays.
@@ -125,43 +107,38 @@ def dual_exponent(eps):
         return 2.0 / (2.0 - e)
 
 
-def _dual_cols(cols, q):
-    """Maximizer over the unit lp ball of ``y . w`` (p = q / (q - 1)), as columns, with the
-    dual norm (``w`` given by its coordinate columns, ``q`` without the axis, in ``(1, inf]``).
+def _dual_cols(w, q, qm1, qinv, norm=False):
+    """Maximizer over the unit lp ball (``p = q / (q - 1)``) of ``y . w`` for 2-row columns
+    ``w`` (2, ...), with the dual norm (...) when ``norm``; ``qm1 = q - 1`` and ``qinv = 1 / q``
+    are passed in (Python floats when shared by all columns: NumPy's scalar power has fast
+    paths for squares and square roots that an exponent array does not).
 
-    With ``t = |w| / max|w|`` and ``S = sum t^q`` (in ``[1, d]``) the maximizer is
-    ``sign(w) t^(q-1) S^(1/q - 1)``. This form, not the textbook ``(t / ||t||_q)^(q-1)``, is used
-    because the latter raises a number within round-off of 1 to the power ``q - 1``: for
-    ``eps`` near 2 (``q`` ~ 1e12) that amplifies one ulp into a visible error, and at ``q = inf``
-    it puts the maximizer of a tie outside the body (``(1, 1)`` instead of the edge midpoint
-    ``(1/2, 1/2)``). Here every power is of a number in ``[0, 1]`` or ``[1, d]`` with a bounded
-    exponent, so the result is accurate for every ``q`` and at ``q = inf`` is a vertex, or the
-    midpoint of the maximal face on ties (both are maximizers).
+    With ``t = |w| / max|w|`` and ``S = t0^q + t1^q`` (in ``[1, 2]``) the maximizer is
+    ``sign(w) t^(q-1) S^(1/q - 1)``. This form, not the textbook ``(t / ||t||_q)^(q-1)``, is
+    used because the latter raises a number within round-off of 1 to the power ``q - 1``: for
+    ``eps`` near 2 (``q`` ~ 1e12) that amplifies one ulp into a visible error, and at
+    ``q = inf`` (``eps = 2``: ``qm1 = inf``, ``qinv = 0``) it puts the maximizer of a tie
+    outside the body (``(1, 1)`` instead of the edge midpoint). Here every power is of a number
+    in ``[0, 1]`` or ``[1, 2]`` with a bounded exponent, so the result is accurate for every
+    ``q`` and at ``q = inf`` is a vertex, or the midpoint of the maximal face on ties (both are
+    maximizers).
     """
-    if all(np.ndim(c) == 0 for c in cols):
-        y, n = _dual_cols([np.reshape(c, 1) for c in cols], np.reshape(q, 1))
-        return [v[0] for v in y], n[0]
-    q = np.asarray(q, float)
-    a = [np.abs(c) for c in cols]
-    m = a[0]
-    for c in a[1:]:
-        m = np.maximum(m, c)
-    safe = np.where(m > 0, m, 1.0)
-    t = [c / safe for c in a]
-    S = t[0] ** q
-    for c in t[1:]:
-        S = S + c**q
-    s = S ** (1.0 / q)
+    a = np.abs(w)
+    mx = np.maximum(a[0], a[1])
+    t = a / np.where(mx > 0, mx, 1.0)
+    tq = t**q
+    S = tq[0] + tq[1]
+    s = S**qinv
     # S^(1/q - 1) as s / S: one division instead of a second power (S = 0 only for w = 0).
-    f = s / np.where(S > 0, S, 1.0)
-    e = q - 1.0
-    return [np.sign(c) * (tc**e * f) for c, tc in zip(cols, t, strict=True)], m * s
+    y = np.copysign(t**qm1 * (s / np.where(S > 0, S, 1.0)), w)
+    if norm:
+        return y, mx * s
+    return y
 
 
-def _dual_point(w, q):
-    """Maximizer over the unit lp ball of ``y . w`` (p = q / (q - 1)), with the dual norm."""
-    y, n = _dual_cols([w[..., i] for i in range(w.shape[-1])], q)
-    return np.stack(np.broadcast_arrays(*y), -1), n
+def _dual(w, q):
+    """:func:`_dual_cols` for columns ``w`` (2, ...) and exponents ``q`` (...): (y, norm)."""
+    return _dual_cols(w, q, q - 1.0, 1.0 / q, norm=True)
 
 
 def support_local(w, eps):
@@ -184,14 +161,14 @@ def support_local(w, eps):
         Maximizer in normalized coordinates (multiply by ``a`` for the local support point).
     """
     eps = np.asarray(eps, dtype=float)
-    w = np.asarray(w)
+    w = np.asarray(w, dtype=float)
     q1 = dual_exponent(eps[..., 0])
     if w.shape[-1] == 2:
-        y, h = _dual_cols([w[..., 0], w[..., 1]], q1)
+        y, h = _dual(np.stack(np.broadcast_arrays(w[..., 0], w[..., 1])), q1)
         return h, np.stack(np.broadcast_arrays(*y), -1)
     q2 = dual_exponent(eps[..., 1])
-    (yx, yy), r = _dual_cols([w[..., 0], w[..., 1]], q2)
-    (yr, yz), h = _dual_cols([r, w[..., 2]], q1)
+    (yx, yy), r = _dual(np.stack(np.broadcast_arrays(w[..., 0], w[..., 1])), q2)
+    (yr, yz), h = _dual(np.stack(np.broadcast_arrays(r, w[..., 2])), q1)
     y = np.stack(np.broadcast_arrays(yx * yr, yy * yr, yz), -1)
     return h, y
 

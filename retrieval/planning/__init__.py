@@ -12,13 +12,15 @@ from retrieval.planning._certificate import InfeasibilityCertificate, infeasibil
 from retrieval.planning._diagram import Cell, Hyperplane, VoronoiDiagram
 from retrieval.planning._graph import H_FRACTION
 from retrieval.planning._lattice import LatticeResult, lattice_search
+from retrieval.planning._options import PlannerOptions
 from retrieval.planning._plan import PLANNER_NAME, REASONS, Plan
 from retrieval.planning._planner import Roadmap, build_roadmap, plan
-from retrieval.planning._scenes import BUILTIN_SCENARIOS, builtin_scenario
+from retrieval.scenes import BUILTIN_SCENARIOS, builtin_scenario
 
 __all__ = [
     "plan",
     "build_roadmap",
+    "PlannerOptions",
     "Roadmap",
     "Plan",
     "REASONS",

@@ -26,9 +26,11 @@ conservative advancement (:meth:`BodyChecker.motions_valid`).
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from retrieval.geometry import Superellipse, Superquadric
 from retrieval.geometry._superquadric import support_local
+from retrieval.poses import pose_rotations
 from retrieval.validation import DEFAULT_MAX_ANGLE, DEFAULT_MAX_STEP, body_clearances
 
 __all__ = ["BodyChecker", "resolution", "pose_rotations", "unwrap_headings", "sphere_robot"]
@@ -47,12 +49,6 @@ def resolution(scenario):
     step = max(DEFAULT_MAX_STEP, 0.1 * a_min)
     angle = min(max(DEFAULT_MAX_ANGLE, step / scenario.robot.bounding_radius), np.deg2rad(5.0))
     return step, angle
-
-
-def pose_rotations(poses, dim):
-    from retrieval.validation import pose_rotations as _pr
-
-    return _pr(poses, dim)
 
 
 def unwrap_headings(poses):
@@ -283,8 +279,6 @@ class BodyChecker:
         d = self.dim
         out = A + t[:, None] * (B - A)
         if d == 3:
-            from scipy.spatial.transform import Rotation
-
             Ra, Rb = Rotation.from_quat(A[:, 3:]), Rotation.from_quat(B[:, 3:])
             rel = (Ra.inv() * Rb).as_rotvec()
             out[:, 3:] = (Ra * Rotation.from_rotvec(rel * t[:, None])).as_quat()

@@ -6,6 +6,7 @@ and graph.
 
 from __future__ import annotations
 
+import networkx as nx
 import numpy as np
 
 from retrieval.geometry import SQArray, distances
@@ -207,6 +208,33 @@ class _ConnectMixin:
         T = np.array(targets)
         dist = np.linalg.norm(T - p, axis=1)
         return T, attach, np.argsort(dist, kind="stable")
+
+    def link_components(self, positions):
+        """Roadmap components (ids of the connected components of the built graph) that each
+        position links to, as a query attaches its endpoints: a query between positions
+        without a common component can only succeed by their direct link.
+
+        Parameters
+        ----------
+        positions : array-like, shape (n, d)
+
+        Returns
+        -------
+        list of frozenset of int
+        """
+        if getattr(self, "_components", None) is None:
+            comp = {}
+            for i, nodes in enumerate(nx.connected_components(self.G_free)):
+                comp.update(dict.fromkeys(nodes, i))
+            self._components = comp
+        P = np.asarray(positions, float)
+        c, _ = self.field.point_clearance(P)
+        clear_min = min(0.0, float(c.min())) - 1e-12 * self.diag
+        links, _ = self._links_many(self.G_free, list(P), None, clear_min)
+        return [
+            frozenset(self._components[att[1]] for _, att, _, _ in ls if att[1] in self._components)
+            for ls in links
+        ]
 
     def _attach(self, H, tag, p, links, pos):
         """Add the links of endpoint ``tag`` at ``p`` to the graph ``H`` (new nodes in ``pos``)."""

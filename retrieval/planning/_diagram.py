@@ -16,11 +16,12 @@ cluster escape (the paper's cells of a merged, non-convex region cannot contain 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import combinations
 
 import networkx as nx
 import numpy as np
 from scipy.optimize import linprog
-from scipy.spatial import HalfspaceIntersection
+from scipy.spatial import Delaunay, HalfspaceIntersection, QhullError, cKDTree
 
 from retrieval.geometry import SQArray, pairwise_distances
 
@@ -127,8 +128,6 @@ def _pair_results(cores, radius, pairs=None):
     Near pairs get the certified GJK distance; far pairs (which cannot overlap) the cheaper
     support-iteration estimate.
     """
-    from itertools import combinations
-
     S = SQArray.from_shapes(list(cores))
     n = len(cores)
     if pairs is None:
@@ -184,9 +183,6 @@ def candidate_pairs(cores, radius):
     cell larger than its exact Voronoi cell; every roadmap edge is still clearance-checked
     against every obstacle, so no path becomes unsafe, only the roadmap coarser.
     """
-    from itertools import combinations
-
-    from scipy.spatial import Delaunay, QhullError, cKDTree
 
     n = len(cores)
     if n <= ALL_PAIRS_UP_TO:

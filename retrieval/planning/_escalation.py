@@ -5,6 +5,10 @@ When the SQ-Voronoi roadmap cannot connect start and goal, :func:`escalate` runs
 
 * ``quick_certificate``: the certificate of infeasibility with a small cell budget
   (:mod:`retrieval.planning._certificate`; milliseconds on a plainly closed passage);
+* ``bridges`` (3D, where the roadmap is disconnected): straight
+  crossings of the tightest gaps at a fitted attitude, joined to start and goal by roadmap
+  sub-queries (:mod:`retrieval.planning._bridge`; tunnels through clusters of overlapping
+  obstacles, which have no Voronoi edge);
 * ``lattice``: the certified, resolution-complete C-space lattice
   (:mod:`retrieval.planning._lattice`);
 * ``certificate``: the certificate with the remaining time (it gives up quickly where start
@@ -14,9 +18,11 @@ When the SQ-Voronoi roadmap cannot connect start and goal, :func:`escalate` runs
   existing path with positive clearance decays exponentially with the time given (10 s when
   the query has no time limit).
 
-In 3D a short sampling run goes first: the attitude lattice is coarse there, and sampling is
-fast on most scenes. A stage returns a :class:`~retrieval.planning.Plan` when it decides (a
-validated path, or a certified failure) and None to hand over. Adding a stage is one function
+In 3D the bridges (at most 5 s, only where the roadmap is disconnected: tunnels neither the
+roadmap nor sampling enters) and a short sampling run go before the lattice: the attitude
+lattice is coarse there, and sampling is fast on most scenes. A stage returns a
+:class:`~retrieval.planning.Plan` when it decides (a validated path, or a certified failure)
+and None to hand over. Adding a stage is one function
 and one entry in :data:`STAGES`. If no stage decides, the failure is ``no_path`` (or
 ``time_limit``) with the bounds reached in its message, never a cause.
 """
@@ -26,6 +32,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
+from retrieval.planning._bridge import chain_bridges, find_bridges
 from retrieval.planning._certificate import infeasibility_certificate
 from retrieval.planning._collision import resolution
 from retrieval.planning._lattice import lattice_search
@@ -39,6 +46,9 @@ _QUICK_CERT_CELLS = 20_000  # cells of the quick certificate (milliseconds on a 
 _SAMPLING_DEFAULT_S = 10.0  # sampling time when the query has no time limit
 _SAMPLING_QUICK_S = 2.0  # 3D: the short sampling run before the lattice
 _CERT_S = {2: 3.0, 3: 2.0}  # time of the full certificate
+_BRIDGE_S = 5.0  # time of the bridges stage (finding and joining)
+_BRIDGE_LEG_S = 1.0  # time limit of each roadmap sub-query joining bridges
+_BRIDGE_LEG_ATTEMPTS = 2  # its route attempts (a leg between open regions needs one)
 
 
 @dataclass
@@ -102,7 +112,7 @@ class Query:
         tic = time.perf_counter()
         chk = None
         for label, cand in candidates:
-            chk = check_path(self.scenario, cand, max_step=o["max_step"], max_angle=o["max_angle"])
+            chk = check_path(self.scenario, cand, max_step=o.max_step, max_angle=o.max_angle)
             if chk.ok:
                 self.timed("validate", tic)
                 out = self.roadmap._success(
@@ -148,7 +158,7 @@ def _certified(q, cert):
 def lattice(q):
     scn, o = q.scenario, q.roadmap.options
     tic = time.perf_counter()
-    res = lattice_search(scn, deadline=q.deadline, margin=o["safety_margin"])
+    res = lattice_search(scn, deadline=q.deadline, margin=o.safety_margin)
     q.details["lattice"] = {
         "spacing": res.spacing,
         "orientations": res.orientations,
@@ -172,7 +182,7 @@ def _sampling(q, budget):
     step, _ = resolution(scn)
     # The checker's margin: the query's safety margin (the path must keep it, as the lattice's
     # do), at least half a validation step (what the benchmark's OMPL runs keep).
-    margin = max(q.roadmap.options["safety_margin"], 0.5 * step)
+    margin = max(q.roadmap.options.safety_margin, 0.5 * step)
     res = plan_ompl(scn, planner="rrtconnect", time_limit=limit, seed=0, margin=margin)
     q.details["sampling"] = {
         "planner": "rrtconnect",
@@ -184,13 +194,53 @@ def _sampling(q, budget):
         q.timed("sampling", tic)
         q.notes.append(f"RRT-Connect found no path in {res.time_s:.1f} s")
         return None
-    poses = shortcut_path(
-        scn, res.poses, 2.0 * step, q.deadline, q.roadmap.options["safety_margin"]
-    )
+    poses = shortcut_path(scn, res.poses, 2.0 * step, q.deadline, q.roadmap.options.safety_margin)
     q.timed("sampling", tic)
     return q.validated(
         "sampling", [("rrtconnect+shortcut", poses), ("rrtconnect", res.poses)], res.poses
     )
+
+
+def bridges(q):
+    # Only where the roadmap is disconnected: where it has routes that the body fails, the
+    # topology is there and the other stages are the ones to refine it.
+    if (q.first.details or {}).get("roadmap") != "disconnected":
+        return None
+    scn, rm = q.scenario, q.roadmap
+    margin = rm.options.safety_margin
+    tic = time.perf_counter()
+    stop = tic + _BRIDGE_S if q.deadline is None else min(q.deadline, tic + _BRIDGE_S)
+    found = find_bridges(scn, margin=margin, deadline=stop)
+    q.details["bridges"] = {"found": len(found)}
+    if not found:
+        q.timed("bridges", tic)
+        q.notes.append("no straight bridge through the tightest gaps")
+        return None
+
+    def leg(a, b):
+        limit = min(_BRIDGE_LEG_S, max(1e-3, stop - time.perf_counter()))
+        # The raw roadmap route: the joined path is smoothed and tightened as a whole.
+        sub = rm.query(
+            a,
+            b,
+            time_limit=limit,
+            escalate=False,
+            smoothing=False,
+            tighten=False,
+            roadmap_attempts=_BRIDGE_LEG_ATTEMPTS,
+        )
+        return sub.poses if sub.ok else None
+
+    rows = chain_bridges(
+        leg, scn.start, scn.goal, found, scn.dim, stop, components=rm.link_components
+    )
+    # The sub-queries reset the roadmap's per-query deadline: restore this query's.
+    rm._deadline = q.deadline
+    q.timed("bridges", tic)
+    if rows is None:
+        q.notes.append(f"{len(found)} bridge(s) found, not joined to start and goal")
+        return None
+    return q.validated("bridges", [("bridges", rows)], rows)
 
 
 def sampling(q):
@@ -203,7 +253,7 @@ def quick_sampling(q):
 
 STAGES = {
     2: (quick_certificate, lattice, certificate, sampling),
-    3: (quick_certificate, quick_sampling, lattice, certificate, sampling),
+    3: (quick_certificate, bridges, quick_sampling, lattice, certificate, sampling),
 }
 
 

@@ -15,12 +15,14 @@ choose; the final path is always judged by :func:`retrieval.validation.check_pat
 
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from retrieval.geometry import SQArray, gauge_local
 from retrieval.geometry._superquadric import sample_boundaries
-from retrieval.planning._prefilter import body_samples_near, points_near
+from retrieval.planning._prefilter import body_samples_near, centre_pairs, points_near
 from retrieval.planning._voxels import _VoxelIndex
 
 __all__ = ["ClearanceField"]
@@ -178,10 +180,7 @@ class ClearanceField:
             # dominated large queries (and a BLAS product is slow on a busy machine).
             c = self.arr.center
             if vox is None or self._voxels.sph_obs is None:
-                cd2 = np.square(q[:, :1] - c[None, :, 0])
-                for k_ in range(1, self.dim):
-                    cd2 += np.square(q[:, k_ : k_ + 1] - c[None, :, k_])
-                ip, io = np.nonzero(cd2 <= (self.brad**2)[None])
+                ip, io = centre_pairs(q, c, self.brad)
             else:
                 # Candidate pairs from the voxel index, then the same exact test on those only.
                 ip, io = self._voxels.sphere_pairs(vox)
@@ -418,8 +417,6 @@ class ClearanceField:
         if cnt.sum() == 0:
             return out
         ip = np.repeat(np.arange(len(P)), cnt)
-        from itertools import chain
-
         js = np.fromiter(chain.from_iterable(hits), int, int(cnt.sum()))
         loc = np.einsum("nji,nj->ni", R[ip], self.points[js] - P[ip])
         eps = np.broadcast_to(robot.shape.eps_array, (len(ip), 2))
@@ -428,8 +425,7 @@ class ClearanceField:
         return out
 
     def _centres_inside_body(self, robot, P, R):
-        cd = np.linalg.norm(P[:, None] - self.arr.center[None], axis=-1)
-        ip, io = np.nonzero(cd <= robot.r_max)
+        ip, io = centre_pairs(P, self.arr.center, np.full(self.m, robot.r_max))
         out = np.zeros(len(P), bool)
         if ip.size:
             loc = np.einsum("nji,nj->ni", R[ip], self.arr.center[io] - P[ip])

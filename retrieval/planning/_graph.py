@@ -25,6 +25,9 @@ __all__ = ["H_FRACTION", "K_JOIN", "build_graph", "segment_clearance", "sample_s
 H_FRACTION = 0.02
 K_JOIN = 3
 _PROBE_FROM = 2048  # coarse samples; below, the probe costs more than it saves
+# Fine samples per block of segments in segment_clearance: large scenes (28 million samples for
+# 5,000 obstacles) are evaluated a block at a time, so memory stays bounded by the block.
+_BLOCK_SAMPLES = 1 << 21
 
 
 def sample_segments(a, b, step):
@@ -59,6 +62,18 @@ def segment_clearance(field, a, b, step, walls=True, coarse=8):
     if len(a) == 0:
         d = a.shape[1]
         return np.zeros(0), np.zeros((0, d)), np.zeros(0, int)
+    # Each segment's result depends on its own samples only: blocks of segments whose fine
+    # samples fit _BLOCK_SAMPLES give the same answers in bounded memory.
+    fine = np.cumsum(np.ceil(np.linalg.norm(b - a, axis=1) / step) + 1)
+    if len(a) > 1 and fine[-1] > _BLOCK_SAMPLES:
+        # A first segment over the budget is a block of its own (so that every call splits).
+        cut = np.flatnonzero(np.diff(fine // _BLOCK_SAMPLES)) + 1
+        cut = cut if cut.size else np.array([1])
+        parts = [
+            segment_clearance(field, a[i:j], b[i:j], step, walls, coarse)
+            for i, j in zip(np.r_[0, cut], np.r_[cut, len(a)], strict=True)
+        ]
+        return tuple(np.concatenate(x) for x in zip(*parts, strict=True))
     big = coarse * step
     pts, starts = sample_segments(a, b, big)
     last = np.r_[starts[1:], len(pts)] - 1

@@ -490,7 +490,9 @@ def _gap_anchors(scn, n):
     passage's free band lies (a grid anchored elsewhere may straddle the band)."""
     if len(scn.obstacles) < 2 or n <= 0:
         return []
-    _, res = pairwise_distances(scn.obstacles)
+    # Only pairs closer than the body's diameter count: a KD-tree finds them (memory grows
+    # with the pairs found, not with the square of the obstacles).
+    _, res = pairwise_distances(scn.obstacles, max_distance=2.0 * scn.robot.bounding_radius)
     r_min = float(np.min(scn.robot.axes))
     slack = res.distance - 2.0 * r_min
     ok = (~res.overlap) & (slack > 0) & (res.distance < 2.0 * scn.robot.bounding_radius)

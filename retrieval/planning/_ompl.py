@@ -23,9 +23,11 @@ import math
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from retrieval.planning._collision import BodyChecker, resolution, unwrap_headings
 from retrieval.planning._result import PlannerResult
+from retrieval.validation import check_path
 
 __all__ = ["plan_ompl", "OMPL_PLANNERS"]
 
@@ -35,13 +37,13 @@ _seeded = False
 
 
 def _quiet():
-    from ompl import util as ou
+    from ompl import util as ou  # deferred: only the sampling stage needs OMPL (light roots)
 
     ou.setLogLevel(ou.LOG_ERROR)
 
 
 def _space(scenario, point_robot):
-    from ompl import base as ob
+    from ompl import base as ob  # deferred (see _quiet)
 
     d = scenario.dim
     if point_robot:
@@ -103,8 +105,6 @@ def goal_rows(scenario, checker, n_free=16):
         th = np.linspace(-np.pi, np.pi, n_free, endpoint=False)
         rows = np.column_stack([np.tile(g[:2], (n_free, 1)), th])
     else:
-        from scipy.spatial.transform import Rotation
-
         yaw = np.linspace(-np.pi, np.pi, n_free, endpoint=False)
         q0 = Rotation.from_quat(np.asarray(scenario.start[3:], float))
         q = (Rotation.from_euler("z", yaw[:, None]) * q0).as_quat()
@@ -114,7 +114,7 @@ def goal_rows(scenario, checker, n_free=16):
 
 
 def _setup(scenario, checker, point_robot):
-    from ompl import base as ob
+    from ompl import base as ob  # deferred (see _quiet)
 
     space = _space(scenario, point_robot)
     si = ob.SpaceInformation(space)
@@ -185,7 +185,8 @@ def plan_ompl(
         Min body clearance to reach (sq-voronoi's in the same trial) for the time-to-clearance.
     """
     global _seeded
-    from ompl import base as ob
+    # Deferred (see _quiet).
+    from ompl import base as ob  # deferred (see _quiet)
     from ompl import geometric as og
     from ompl import util as ou
 
@@ -253,8 +254,6 @@ def plan_ompl(
     info["checks"] = checker.n_checks
     info["n_snapshots"] = len(snaps)
     if target_clearance is not None and np.isfinite(target_clearance):
-        from retrieval.validation import check_path
-
         st, ang = resolution(scenario)
         hit = None
         for t_s, r in snaps:

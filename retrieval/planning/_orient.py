@@ -20,6 +20,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from retrieval.poses import pose_rotations
+from retrieval.poses import quat_mul as _quat_mul
+from retrieval.poses import relative_quats as _relative_quats
+
 __all__ = ["segment_rotations", "build_poses", "densify_blocks", "symmetric_nearest"]
 
 _FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)
@@ -170,8 +174,6 @@ def densify_blocks(rows, dim, step, max_angle, segments=None):
     """
     P = np.asarray(rows, float)
     if len(P) == 1:
-        from retrieval.validation import pose_rotations
-
         return P[:, :dim], pose_rotations(P, dim), np.zeros(1, int)
     segs = np.arange(len(P) - 1) if segments is None else np.asarray(segments, int)
     L = np.linalg.norm(P[segs + 1, :dim] - P[segs, :dim], axis=1)
@@ -180,7 +182,6 @@ def densify_blocks(rows, dim, step, max_angle, segments=None):
     else:
         # Quaternion slerp written out (as retrieval.validation.densify): scipy's Rotation
         # products cost more than the rest of the densification on thousands of samples.
-        from retrieval.validation import _quat_mul, _relative_quats
 
         Q, r = _relative_quats(P)
         r = np.where(r[:, 3:] < 0, -r, r)[segs]

@@ -268,8 +268,8 @@ class _PathMixin:
         """
         o = self.options
         keep = list(range(len(W)))
-        if o["shortcut"] and len(W) > 2:
-            floor = o["clearance_floor"]
+        if o.shortcut and len(W) > 2:
+            floor = o.clearance_floor
             # Default: the route's own bottleneck, so shortcuts never lower its clearance.
             floor = float(np.min(seg_clear)) if floor is None else floor
             tic = time.perf_counter()
@@ -305,7 +305,7 @@ class _PathMixin:
         check_time(deadline)
         tic = time.perf_counter()
         smoothed = []
-        if o["smoothing"] and len(base) > 2:
+        if o.smoothing and len(base) > 2:
             nseg = len(base) - 1
             r_rot = self.robot.r_max
             for nw in (int(np.clip(3 * nseg, 10, 40)), int(np.clip(8 * nseg, 30, 80))):
@@ -327,7 +327,7 @@ class _PathMixin:
     def _exact_failure_segment(self, rows, W, chk):
         if chk is None or chk.first_collision is None:
             return None
-        D = densify(rows, self.scenario.dim, self.options["max_step"], self.options["max_angle"])
+        D = densify(rows, self.scenario.dim, self.options.max_step, self.options.max_angle)
         p = D[min(chk.first_collision, len(D) - 1), : self.scenario.dim]
         seg_d = point_segment_distance(p, W[:-1], W[1:])
         return int(np.argmin(seg_d)) if len(seg_d) else None

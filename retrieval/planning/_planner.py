@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import fields, replace
 
 import networkx as nx
 import numpy as np
@@ -23,9 +24,10 @@ from retrieval.planning._diagram import (
     grow_obstacles,
     voronoi_cells,
 )
-from retrieval.planning._escalation import escalate
+from retrieval.planning._escalation import escalate as _escalate
 from retrieval.planning._field import ClearanceField
 from retrieval.planning._graph import build_graph
+from retrieval.planning._options import MAX_REPAIRS, PlannerOptions
 from retrieval.planning._pathing import _PathMixin
 from retrieval.planning._plan import PLANNER_NAME, Plan
 from retrieval.planning._robot import robot_model
@@ -37,72 +39,15 @@ from retrieval.validation import body_clearances, check_path, path_metrics
 
 __all__ = ["plan", "build_roadmap", "Roadmap"]
 
-_DEG_HALF = float(np.deg2rad(0.5))
-_MAX_REPAIRS = 40
 _MARGIN_RETRIES = 3  # stricter re-runs before a path inside the safety margin is accepted
 # Roadmap failures that the complete stage takes over (the others are proven or user limits).
 _ESCALATE = ("no_path", "validation_failed")
-_ROADMAP_ATTEMPTS = 4
+# Options a query may override (the others shape the built roadmap).
+_QUERY_OPTIONS = ("escalate", "smoothing", "shortcut", "tighten", "roadmap_attempts")
 
 
 class _AttemptsSpent(Exception):
     """The roadmap stage used its route attempts without a validated path."""
-
-
-def _options(
-    growth,
-    safety_margin,
-    clearance_floor,
-    cluster_cells,
-    max_step,
-    max_angle,
-    time_limit,
-    roadmap_attempts=_ROADMAP_ATTEMPTS,
-    escalate=True,
-    route_clearance=1.0,
-    tighten=True,
-):
-    if not isinstance(tighten, bool):
-        raise ValidationError("tighten", tighten, "expected True or False")
-    if (
-        isinstance(route_clearance, bool)
-        or not isinstance(route_clearance, (int, float, np.floating))
-        or not 0.0 <= route_clearance <= 1.0
-    ):
-        raise ValidationError("route_clearance", route_clearance, "expected a number in [0, 1]")
-    if not isinstance(escalate, bool):
-        raise ValidationError("escalate", escalate, "expected True or False")
-    if growth not in ("exact", "paper"):
-        raise ValidationError("growth", growth, "expected 'exact' or 'paper'")
-    if cluster_cells not in ("obstacle", "cluster"):
-        raise ValidationError("cluster_cells", cluster_cells, "expected 'obstacle' or 'cluster'")
-    for name, v, allow_none in (
-        ("safety_margin", safety_margin, False),
-        ("clearance_floor", clearance_floor, True),
-    ):
-        if v is None and allow_none:
-            continue
-        if not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v < 0:
-            raise ValidationError(name, v, "expected a finite number >= 0 (metres)")
-    for name, v in (("max_step", max_step), ("max_angle", max_angle)):
-        if v is None and name == "max_step":
-            continue
-        if not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v <= 0:
-            raise ValidationError(name, v, "expected a finite number > 0")
-    if time_limit is not None and (
-        isinstance(time_limit, bool)
-        or not isinstance(time_limit, (int, float, np.floating))
-        or not time_limit > 0
-    ):
-        raise ValidationError("time_limit", time_limit, "expected None or seconds > 0")
-    if (
-        isinstance(roadmap_attempts, bool)
-        or not isinstance(roadmap_attempts, (int, np.integer))
-        or not 1 <= roadmap_attempts <= _MAX_REPAIRS
-    ):
-        raise ValidationError(
-            "roadmap_attempts", roadmap_attempts, f"expected an integer in [1, {_MAX_REPAIRS}]"
-        )
 
 
 class Roadmap(_ConnectMixin, _PathMixin):
@@ -128,19 +73,19 @@ class Roadmap(_ConnectMixin, _PathMixin):
         t["robot"] = time.perf_counter() - tic
         tic = time.perf_counter()
         r = self.robot.r_min
-        self.cores, self.radius = grow_obstacles(scn.obstacles, r, o["safety_margin"], o["growth"])
-        self.wall_radius = r + o["safety_margin"]
+        self.cores, self.radius = grow_obstacles(scn.obstacles, r, o.safety_margin, o.growth)
+        self.wall_radius = r + o.safety_margin
         t["growth"] = time.perf_counter() - tic
         tic = time.perf_counter()
         self.diag = float(np.linalg.norm(scn.upper - scn.lower))
         spacing = r / (3.0 if scn.dim == 2 else 1.0)
         spacing = max(spacing, 2e-4 * self.diag)
         # Clearances far above the robot's size never decide anything: cap the queries.
-        cap = self.radius + max(8.0 * r, 2.0 * (o["clearance_floor"] or 0.0))
+        cap = self.radius + max(8.0 * r, 2.0 * (o.clearance_floor or 0.0))
         self.field = ClearanceField(
             self.cores, self.radius, scn.lower, scn.upper, self.wall_radius, spacing, cap
         )
-        if o["growth"] == "exact":
+        if o.growth == "exact":
             self.body_field = self.field
         else:
             self.body_field = ClearanceField(scn.obstacles, 0.0, scn.lower, scn.upper, 0.0, spacing)
@@ -158,7 +103,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
             pair_data,
             scn.lower,
             scn.upper,
-            o["cluster_cells"],
+            o.cluster_cells,
             wall_radius=self.wall_radius,
         )
         t["cells"] = time.perf_counter() - tic
@@ -178,7 +123,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
     def diagram(self, raw_path=None):
         return VoronoiDiagram(
             dim=self.scenario.dim,
-            growth=self.options["growth"],
+            growth=self.options.growth,
             radius=self.radius,
             grown=tuple(self.cores),
             clusters=[list(c) for c in self.clusters],
@@ -196,10 +141,28 @@ class Roadmap(_ConnectMixin, _PathMixin):
             return float(q_or_theta)
         return Rotation.from_quat(q_or_theta).as_matrix()
 
-    def query(self, start, goal, *, time_limit=None):
-        """Plan from ``start`` to ``goal`` on this roadmap (pose rows as in the scenario)."""
+    def query(self, start, goal, *, time_limit=None, **overrides):
+        """Plan from ``start`` to ``goal`` on this roadmap (pose rows as in the scenario).
+
+        ``overrides``: query-time options for this query only (``escalate``, ``smoothing``,
+        ``shortcut``, ``tighten``, ``roadmap_attempts``; see :class:`PlannerOptions`).
+        """
+        bad = set(overrides) - set(_QUERY_OPTIONS)
+        if bad:
+            k = sorted(bad)[0]
+            raise ValidationError(k, overrides[k], f"not a query-time option: {_QUERY_OPTIONS}")
+        if not overrides:
+            return self._query_timed(start, goal, time_limit)
+        built = self.options
+        self.options = replace(built, **overrides)
+        try:
+            return self._query_timed(start, goal, time_limit)
+        finally:
+            self.options = built
+
+    def _query_timed(self, start, goal, time_limit):
         t0 = time.perf_counter()
-        tl = self.options["time_limit"] if time_limit is None else time_limit
+        tl = self.options.time_limit if time_limit is None else time_limit
         deadline = None if tl is None else t0 + tl
         scn = self.scenario.replace(start=tuple(np.ravel(start)), goal=tuple(np.ravel(goal)))
         timing = dict(self.build_timing)
@@ -214,11 +177,11 @@ class Roadmap(_ConnectMixin, _PathMixin):
                 timing,
                 t0,
                 "no_path",
-                f"no validated roadmap path in {self.options['roadmap_attempts']} route attempts",
+                f"no validated roadmap path in {self.options.attempts_cap} route attempts",
             )
-        if first.ok or first.reason not in _ESCALATE or not self.options["escalate"]:
+        if first.ok or first.reason not in _ESCALATE or not self.options.escalate:
             return first
-        return escalate(self, scn, timing, t0, deadline, first)
+        return _escalate(self, scn, timing, t0, deadline, first)
 
     def _fail(self, scn, timing, t0, reason, message, raw=None, details=None, check=None):
         timing["total"] = timing.get("build_total", 0.0) + time.perf_counter() - t0
@@ -312,16 +275,16 @@ class Roadmap(_ConnectMixin, _PathMixin):
         last_check = None
         margin_tries = 0
         floor = None
-        for _attempt in range(_MAX_REPAIRS):
+        for _attempt in range(MAX_REPAIRS):
             check_time(deadline)
             self._attempts = _attempt + 1
-            if self.options["escalate"] and _attempt == self.options["roadmap_attempts"]:
+            if _attempt == self.options.attempts_cap < MAX_REPAIRS:
                 raise _AttemptsSpent
             tic = time.perf_counter()
             if "s" not in H or "g" not in H:
                 path = None
             else:
-                lam = self.options["route_clearance"]
+                lam = self.options.route_clearance
                 thr[0] = lam * bottleneck_clearance(H, hidden, ends) if lam > 0 else -np.inf
                 try:
                     path = nx.astar_path(H, "s", "g", heuristic=heur, weight=weight)
@@ -339,7 +302,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
                 W, normals, seg_clear, start_rot, goal_rot, tol, timing
             )
             timing["orient"] += time.perf_counter() - tic - timing.pop("_sc", 0.0)
-            if rows is None and self.options["smoothing"]:
+            if rows is None and self.options.smoothing:
                 # Turns the roadmap path cannot make at its corners may still be made along a
                 # smooth curve: give the DMP a chance before dropping the edges.
                 rows = self._rescue(tol, timing)
@@ -365,8 +328,8 @@ class Roadmap(_ConnectMixin, _PathMixin):
                 chk = check_path(
                     scn,
                     cand,
-                    max_step=self.options["max_step"],
-                    max_angle=self.options["max_angle"],
+                    max_step=self.options.max_step,
+                    max_angle=self.options.max_angle,
                 )
                 last_check = chk
                 is_base = i_cand == len(candidates) - 1
@@ -394,7 +357,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
             if fallback is not None:
                 margin_tries += 1
             if fallback is not None and (
-                margin_tries > _MARGIN_RETRIES or _attempt == _MAX_REPAIRS - 1
+                margin_tries > _MARGIN_RETRIES or _attempt == MAX_REPAIRS - 1
             ):
                 # Collision-free but inside the requested margin, and nothing better was found.
                 timing["validate"] += time.perf_counter() - tic
@@ -421,8 +384,15 @@ class Roadmap(_ConnectMixin, _PathMixin):
                 raw=last_raw,
                 check=last_check,
             )
+        # Structured for the complete stage: a disconnected roadmap misses topology (a hole
+        # through merged cells), which the bridges stage looks for.
         return self._fail(
-            scn, timing, t0, "no_path", "start and goal are not connected on the roadmap"
+            scn,
+            timing,
+            t0,
+            "no_path",
+            "start and goal are not connected on the roadmap",
+            details={"roadmap": "disconnected"},
         )
 
     def _wider_raw(self, scn, W, normals, start_rot, goal_rot, tol, chk):
@@ -433,7 +403,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
         if rows is None:
             return None
         o = self.options
-        raw = check_path(scn, rows, max_step=o["max_step"], max_angle=o["max_angle"])
+        raw = check_path(scn, rows, max_step=o.max_step, max_angle=o.max_angle)
         if raw.ok and raw.min_body_clearance > chk.min_body_clearance + chk.certified_tol:
             return "raw (shortcuts lowered the clearance)", rows, raw
         return None
@@ -441,14 +411,20 @@ class Roadmap(_ConnectMixin, _PathMixin):
     def _tightened(self, scn, poses, chk):
         """``(poses, check, info)`` of the path pulled tight, where that is shorter and its
         exact body clearance is not lower; ``(poses, chk, None)`` otherwise."""
-        tight, info = tighten_path(scn, poses, chk.min_body_clearance, self._deadline)
+        tight, info = tighten_path(
+            scn,
+            poses,
+            chk.min_body_clearance,
+            self._deadline,
+            wall_floor=self.options.safety_margin,
+        )
         dim = scn.dim
         before = path_metrics(poses, dim)["arc_length"]
         after = path_metrics(tight, dim)["arc_length"]
         if after >= before:
             return poses, chk, None
         o = self.options
-        new = check_path(scn, tight, max_step=o["max_step"], max_angle=o["max_angle"])
+        new = check_path(scn, tight, max_step=o.max_step, max_angle=o.max_angle)
         if new.ok and new.min_body_clearance >= chk.min_body_clearance - chk.certified_tol:
             return tight, new, {"arc_before": before, "arc_after": after, **info}
         return poses, chk, None
@@ -456,7 +432,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
     def _margin_floor(self, scn):
         """Body clearance a plan must keep: the safety margin, or less where the start or the
         goal pose itself is closer than that to an obstacle (no path can do better there)."""
-        margin = self.options["safety_margin"]
+        margin = self.options.safety_margin
         if margin <= 0 or not scn.obstacles:
             return 0.0
         ends = [np.asarray(scn.start, float)]
@@ -467,7 +443,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
 
     def _success(self, scn, timing, t0, poses, raw, label, chk):
         tight = None
-        if self.options["tighten"]:
+        if self.options.tighten:
             tic = time.perf_counter()
             poses, chk, tight = self._tightened(scn, poses, chk)
             timing["tighten"] = time.perf_counter() - tic
@@ -486,7 +462,7 @@ class Roadmap(_ConnectMixin, _PathMixin):
             min_distance_point=chk.min_point_clearance,
             timing_s=timing,
             diagram=self.diagram(getattr(self, "_last_W", None)),
-            smoothing=label if self.options["smoothing"] or label != "raw" else "off",
+            smoothing=label if self.options.smoothing or label != "raw" else "off",
             check=chk,
             scenario=scn,
             details={
@@ -507,62 +483,29 @@ def _load(scenario):
     return load_scenario(scenario)
 
 
-def build_roadmap(
-    scenario,
-    *,
-    growth="exact",
-    safety_margin=0.0,
-    smoothing=True,
-    shortcut=True,
-    clearance_floor=None,
-    cluster_cells="obstacle",
-    max_step=None,
-    max_angle=_DEG_HALF,
-    time_limit=None,
-    roadmap_attempts=_ROADMAP_ATTEMPTS,
-    escalate=True,
-    route_clearance=1.0,
-    tighten=True,
-):
+def _resolve_options(scenario, options, overrides):
+    """One validated :class:`PlannerOptions` from ``options`` and keyword overrides."""
+    if options is None:
+        options = PlannerOptions()
+    elif not isinstance(options, PlannerOptions):
+        raise ValidationError("options", type(options).__name__, "expected PlannerOptions")
+    valid = tuple(f.name for f in fields(PlannerOptions))
+    for k in overrides:
+        if k not in valid:
+            raise ValidationError(k, overrides[k], f"unknown planner option; valid: {valid}")
+    return (replace(options, **overrides) if overrides else options).resolved(scenario)
+
+
+def build_roadmap(scenario, options=None, **overrides):
     """Build the SQ-Voronoi roadmap of a scenario (its obstacles and robot shape).
 
-    Parameters are those of :func:`plan`. Raises ``ValidationError`` for malformed options.
-    A time limit hit during the build raises ``PlanningFailure("time_limit", ...)``.
+    Options as for :func:`plan`. Raises ``ValidationError`` for malformed options. A time
+    limit hit during the build raises ``PlanningFailure("time_limit", ...)``.
     """
     scenario = _load(scenario)
-    _options(
-        growth,
-        safety_margin,
-        clearance_floor,
-        cluster_cells,
-        max_step,
-        max_angle,
-        time_limit,
-        roadmap_attempts,
-        escalate,
-        route_clearance,
-        tighten,
-    )
-    if max_step is None:
-        # 1 mm for the paper's 10 mm-minor-axis object, the same relative resolution elsewhere.
-        max_step = min(scenario.robot.axes) / 10.0
-    opts = dict(
-        growth=growth,
-        safety_margin=float(safety_margin),
-        smoothing=bool(smoothing),
-        shortcut=bool(shortcut),
-        clearance_floor=clearance_floor,
-        cluster_cells=cluster_cells,
-        max_step=float(max_step),
-        max_angle=float(max_angle),
-        time_limit=time_limit,
-        roadmap_attempts=int(roadmap_attempts),
-        escalate=escalate,
-        route_clearance=float(route_clearance),
-        tighten=tighten,
-    )
+    opts = _resolve_options(scenario, options, overrides)
     t0 = time.perf_counter()
-    deadline = None if time_limit is None else t0 + time_limit
+    deadline = None if opts.time_limit is None else t0 + opts.time_limit
     rm = Roadmap(scenario, opts, {})
     try:
         rm._build(deadline)
@@ -572,65 +515,20 @@ def build_roadmap(
     return rm
 
 
-def plan(
-    scenario,
-    *,
-    growth="exact",
-    safety_margin=0.0,
-    smoothing=True,
-    shortcut=True,
-    clearance_floor=None,
-    cluster_cells="obstacle",
-    max_step=None,
-    max_angle=_DEG_HALF,
-    time_limit=None,
-    roadmap_attempts=_ROADMAP_ATTEMPTS,
-    escalate=True,
-    route_clearance=1.0,
-    tighten=True,
-):
+def plan(scenario, options=None, **overrides):
     """Plan an SE(2)/SE(3) path for the scenario's robot SQ with the SQ-Voronoi method.
 
     Parameters
     ----------
     scenario : Scenario, dict, path or built-in name
-    growth : {"exact", "paper"}
-        Exact Minkowski offset by the robot's shortest semi-axis (default) or the paper's
-        ``a + r`` rule (``eq:expand``).
-    safety_margin : float
-        Extra growth in metres.
-    smoothing : bool
-        DMP smoothing with checked fallbacks.
-    shortcut : bool
-        Shortcut pass keeping clearance >= ``min(clearance_floor, original clearance)``.
-    clearance_floor : float, optional
-        Metres; default half the robot's shortest semi-axis.
-    cluster_cells : {"obstacle", "cluster"}
-        One Voronoi cell per obstacle (default; solves merged non-convex regions) or per cluster
-        (the paper's Alg. 2).
-    max_step : float, optional
-        Translation resolution of the final exact validation (metres); default a tenth of the
-        robot's shortest semi-axis (1 mm for the paper's 35 x 10 mm object).
-    max_angle : float
-        Rotation resolution of the final validation (radians, default 0.5 degrees).
-    time_limit : float, optional
-        Seconds; a ``"time_limit"`` failure when exceeded.
-    roadmap_attempts : int
-        Route attempts of the roadmap stage (each: search, orientation, smoothing and
-        validation; the edges that failed are hidden before the next) before the complete
-        stage takes over (default 4: the roadmap's successes on the paper scenes and the
-        benchmark corpus took at most 4; its repairs rarely converge later, and then slowly).
-    route_clearance : float
-        In [0, 1]: the roadmap route is the shortest among routes whose every edge keeps at
-        least this fraction of the best achievable bottleneck clearance (1: the widest route,
-        the default; 0: the paper's shortest route). See ``retrieval/planning/_route.py``.
-    tighten : bool
-        Pull the validated path tight (elastic band, ``_tighten.py``) without lowering its body
-        clearance: the route keeps its bottleneck, the open stretches get short (default).
-    escalate : bool
-        Hand roadmap failures to the complete stage (default). False: the paper's roadmap alone
-        (its failures are then ``no_path`` / ``validation_failed``, never a claimed cause),
-        e.g. to compare with the paper's method or for a fast, incomplete answer.
+    options : PlannerOptions, optional
+        Every option in one value (default ``PlannerOptions()``; its fields are documented
+        there: ``growth``, ``safety_margin``, ``smoothing``, ``shortcut``,
+        ``clearance_floor``, ``cluster_cells``, ``max_step``, ``max_angle``, ``time_limit``,
+        ``roadmap_attempts``, ``escalate``, ``route_clearance``, ``tighten``).
+    **overrides
+        Any of those fields by keyword, e.g. ``plan(scn, safety_margin=0.01, escalate=False)``;
+        an unknown name is a ``ValidationError`` listing the valid ones.
 
     Returns
     -------
@@ -639,41 +537,29 @@ def plan(
     """
     t0 = time.perf_counter()
     scenario = _load(scenario)
+    opts = _resolve_options(scenario, options, overrides)
     try:
-        rm = build_roadmap(
-            scenario,
-            growth=growth,
-            safety_margin=safety_margin,
-            smoothing=smoothing,
-            shortcut=shortcut,
-            clearance_floor=clearance_floor,
-            cluster_cells=cluster_cells,
-            max_step=max_step,
-            max_angle=max_angle,
-            time_limit=time_limit,
-            roadmap_attempts=roadmap_attempts,
-            escalate=escalate,
-            route_clearance=route_clearance,
-            tighten=tighten,
-        )
+        rm = build_roadmap(scenario, opts)
     except PlanningFailure as e:
         empty = np.zeros((0, 3 if scenario.dim == 2 else 7))
+        nan = float("nan")
         return Plan(
-            "failure",
-            e.reason,
-            str(e),
-            PLANNER_NAME,
-            empty,
-            empty,
-            float("nan"),
-            float("nan"),
-            float("nan"),
-            float("nan"),
-            {"total": time.perf_counter() - t0},
-            None,
-            "off",
-            None,
-            scenario,
+            status="failure",
+            reason=e.reason,
+            message=str(e),
+            planner=PLANNER_NAME,
+            poses=empty,
+            raw_poses=empty,
+            arc_length=nan,
+            total_turning=nan,
+            min_distance=nan,
+            min_distance_point=nan,
+            timing_s={"total": time.perf_counter() - t0},
+            diagram=None,
+            smoothing="off",
+            check=None,
+            scenario=scenario,
         )
-    remaining = None if time_limit is None else max(1e-6, time_limit - (time.perf_counter() - t0))
+    tl = opts.time_limit
+    remaining = None if tl is None else max(1e-6, tl - (time.perf_counter() - t0))
     return rm.query(scenario.start, scenario.goal, time_limit=remaining)

@@ -12,10 +12,59 @@ so the field's results do not change. All tests are padded for round-off.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from retrieval.geometry._superquadric import _lp_cols, dual_exponent
 
-__all__ = ["body_samples_near", "points_near", "plane_bound"]
+__all__ = ["body_samples_near", "points_near", "plane_bound", "centre_pairs"]
+
+# Above this many (point, obstacle) combinations the candidate pairs come from a KD-tree on the
+# obstacle centres, a chunk of points at a time: memory linear in points and pairs, never the
+# dense (points x obstacles) arrays (5,000 obstacles asked for 138 GiB). Below it the dense
+# test is faster than building trees.
+DENSE_PAIRS_MAX = 1 << 20
+_CHUNK = 1 << 16
+
+
+def centre_pairs(x, centres, radius, dense_max=DENSE_PAIRS_MAX):
+    """Every (point, obstacle) pair with ``|x - centre| <= radius[obstacle]``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, d)
+    centres : ndarray, shape (m, d)
+    radius : ndarray, shape (m,)
+    dense_max : int
+        Largest ``n * m`` tested densely.
+
+    Returns
+    -------
+    ip, io : ndarray of int, shape (k,)
+        Point and obstacle indices, sorted by point then obstacle.
+    """
+    n, d = x.shape
+    if n * len(centres) <= dense_max:
+        cd2 = np.square(x[:, :1] - centres[None, :, 0])
+        for j in range(1, d):
+            cd2 += np.square(x[:, j : j + 1] - centres[None, :, j])
+        return np.nonzero(cd2 <= np.square(radius)[None])
+    tree = cKDTree(centres)
+    rmax = float(radius.max())
+    ips, ios = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
+    for s in range(0, n, _CHUNK):
+        xs = x[s : s + _CHUNK]
+        M = cKDTree(xs).sparse_distance_matrix(tree, rmax, output_type="ndarray")
+        # The tree's own distances differ from the dense test's in the last bits: re-test.
+        ip, io = M["i"].astype(np.intp), M["j"].astype(np.intp)
+        cd2 = np.square(xs[ip, 0] - centres[io, 0])
+        for j in range(1, d):
+            cd2 += np.square(xs[ip, j] - centres[io, j])
+        keep = cd2 <= np.square(radius[io])
+        ips.append(ip[keep] + s)
+        ios.append(io[keep])
+    ip, io = np.concatenate(ips), np.concatenate(ios)
+    order = np.lexsort((io, ip))
+    return ip[order], io[order]
 
 
 def _pad(bound, A, big, extra=0.0):
@@ -47,21 +96,19 @@ def body_samples_near(field, P, R, body, rho, bound):
     tol = _pad(bound, A, float(np.abs(P).max() + rho + np.abs(A.center).max()), rho)
     # Pose level: the centre must be within ``rho + tol`` of the sphere, the box and the
     # supporting plane facing it.
-    diff = P[:, None, :] - A.center[None]
-    loc = np.einsum("mji,nmj->nmi", A.rotation, diff)
-    ex = np.maximum(np.abs(loc) - A.axes[None], 0.0)
     reach = rho + tol
-    pair = (np.einsum("nmd,nmd->nm", ex, ex) <= reach * reach) & (
-        np.einsum("nmd,nmd->nm", diff, diff) <= np.square(field.brad + reach)[None]
-    )
-    pair &= plane_bound(A, [loc[..., j] for j in range(d)], np.arange(field.m)) <= reach
-    ip, io = np.nonzero(pair)
+    ip, io = centre_pairs(P, A.center, field.brad + reach)
+    loc = np.einsum("pji,pj->pi", A.rotation[io], P[ip] - A.center[io])
+    ex = np.maximum(np.abs(loc) - A.axes[io], 0.0)
+    pair = np.einsum("pd,pd->p", ex, ex) <= reach * reach
+    pair &= plane_bound(A, [loc[:, j] for j in range(d)], io) <= reach
+    ip, io, loc = ip[pair], io[pair], loc[pair]
     out = np.zeros((n, k), bool)
     if ip.size:
         # Sample level in the obstacle's frame: l = (Ro^T Rp) b + Ro^T (P - c), the second
         # term from the pose level; one coordinate at a time over (pairs, samples).
         M = np.einsum("pji,pjk->pik", A.rotation[io], R[ip])
-        t = loc[ip, io]
+        t = loc
         acc, loc = 0.0, []
         for j in range(d):
             c = t[:, j, None] + M[:, j, 0, None] * body[None, :, 0]
@@ -88,19 +135,28 @@ def points_near(field, x, bound, flat=None):
     Each point is paired with the obstacles whose bounding sphere comes within ``bound``,
     then tested against their boxes and supporting planes (as :func:`body_samples_near`).
     ``flat``: the points' voxels in the field's voxel index, whose lists of grown spheres
-    then give the candidate pairs (a superset) instead of a dense (points x obstacles) test.
+    then give the candidate pairs (a superset) instead of :func:`centre_pairs`. Points are
+    taken a chunk at a time, so memory grows with the chunk's pairs, not all of them.
     """
     A = field.arr
-    n, d = x.shape
+    n = len(x)
     tol = _pad(bound, A, float(np.abs(x).max() + np.abs(A.center).max()))
+    out = np.zeros(n, bool)
+    for s in range(0, n, _CHUNK):
+        sl = slice(s, s + _CHUNK)
+        out[sl] = _points_near(field, x[sl], tol, None if flat is None else flat[sl])
+    return out
+
+
+def _points_near(field, x, tol, flat):
+    """:func:`points_near` of one chunk, ``tol`` the padded bound."""
+    A = field.arr
+    n, d = x.shape
     c = A.center
     out = np.zeros(n, bool)
     pairs = None if flat is None else field._voxels.reach_pairs(flat, tol)
     if pairs is None:
-        cd2 = np.square(x[:, :1] - c[None, :, 0])
-        for j in range(1, d):
-            cd2 += np.square(x[:, j : j + 1] - c[None, :, j])
-        ip, io = np.nonzero(cd2 <= np.square(field.brad + tol)[None])
+        ip, io = centre_pairs(x, c, field.brad + tol)
     else:
         # Points outside the grid have no lists: kept.
         out[flat < 0] = True

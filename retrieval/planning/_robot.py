@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 __all__ = ["RobotModel", "robot_model"]
 
@@ -77,8 +78,6 @@ def robot_model(shape, n_body=None):
     order = np.argsort(axes, kind="stable")
     sa = axes[order]
     r_min = float(sa[0])
-    from scipy.spatial import cKDTree
-
     if shape.dim == 2:
         perim = 4.0 * float(axes.sum())
         n = n_body or int(np.clip(np.ceil(perim / (r_min / 2.0)), 32, 400))

@@ -19,6 +19,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.transform import Rotation
 
 from retrieval.planning._graph import segment_clearance
@@ -149,8 +150,6 @@ def _dmp_fit(T, Y, n_weights, reg, alpha_y=_ALPHA_Y, beta_y=_BETA_Y, alpha_z=_AL
     equations solved by Cholesky instead of ``pinv``: the library's SVD of 40-80 weights took
     30-50 ms on a busy 2-core machine, the Cholesky solve 0.2 ms.
     """
-    from scipy.linalg import cho_factor, cho_solve
-
     tau = T[-1] - T[0]
     DT = np.gradient(T)[:, None]
     Yd = np.gradient(Y, axis=0) / DT

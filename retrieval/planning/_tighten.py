@@ -17,8 +17,9 @@ of Quinlan and Khatib's elastic bands:
 
 Segments of the input path are trusted as they are (the path passed the exact check); a node
 moves only where both new segments are certified, a node is dropped where its neighbours'
-bubbles overlap, and trusted segments are split so that their nodes can move. The walls count
-with clearance 0 (the body must only stay inside), the obstacles with ``floor``. The result is
+bubbles overlap, and trusted segments are split so that their nodes can move. The obstacles
+count with ``floor``, the walls with ``wall_floor`` (at most the input path's own wall
+clearance). The result is
 still judged by :func:`retrieval.validation.check_path` and kept only where it is shorter and
 not less clear.
 """
@@ -75,18 +76,19 @@ def _interpolate(A, B, s, dim):
 
 
 class _Clearance:
-    """Body clearance above the floor (obstacles) or above 0 (walls), batched."""
+    """Body clearance above the floor (obstacles) or above the wall floor (walls), batched."""
 
-    def __init__(self, scenario, floor):
+    def __init__(self, scenario, floor, wall_floor=0.0):
         self.scn = scenario
         self.floor = float(floor)
+        self.wall_floor = float(wall_floor)
         self.evaluations = 0
 
     def radius(self, P):
         scn = self.scn
         self.evaluations += len(P)
         R = pose_rotations(P, scn.dim)
-        walls = _wall_clearance(scn, P[:, : scn.dim], R)
+        walls = _wall_clearance(scn, P[:, : scn.dim], R) - self.wall_floor
         if scn.obstacles:
             # GJK's certified lower bounds at a looser accuracy: a bubble may only be smaller
             # than the true one, never larger.
@@ -97,7 +99,7 @@ class _Clearance:
         return walls
 
 
-def tighten_path(scenario, poses, floor, deadline=None):
+def tighten_path(scenario, poses, floor, deadline=None, wall_floor=0.0):
     """Shorten a validated path keeping its body clearance ``>= floor`` (module docstring).
 
     Parameters
@@ -106,7 +108,10 @@ def tighten_path(scenario, poses, floor, deadline=None):
     poses : ndarray, shape (n, 3) or (n, 7)
         A path that passed :func:`retrieval.validation.check_path`.
     floor : float
-        The body clearance to keep (at most the path's own minimum).
+        The body clearance to keep from the obstacles (at most the path's own minimum).
+    wall_floor : float
+        The body clearance to keep from the workspace walls (a wall is often a physical one, a
+        shelf's side: the planner passes its safety margin), at most the input path's own.
     deadline : float, optional
         ``time.perf_counter()`` value at which to stop with the best path so far.
 
@@ -124,7 +129,9 @@ def tighten_path(scenario, poses, floor, deadline=None):
         return P0, {"iterations": 0, "evaluations": 0, "nodes": len(P0)}
     step = arc / _STEPS
     P = densify(P0, dim, step, step / rho)
-    clr = _Clearance(scenario, floor)
+    # Never demand more from the walls than the input path keeps (at its densified poses).
+    w0 = float(_wall_clearance(scenario, P[:, :dim], pose_rotations(P, dim)).min())
+    clr = _Clearance(scenario, floor, max(0.0, min(float(wall_floor), w0)))
     r = clr.radius(P)
     trusted = np.ones(len(P) - 1, bool)  # segments of the input path
     stale = np.zeros(len(P), bool)  # failed every move, neighbours unchanged since

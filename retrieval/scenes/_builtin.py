@@ -1,4 +1,4 @@
-"""Built-in scenarios.
+"""Built-in scenarios (plain data over the scenario format; the planner re-exports them).
 
 2D scenes are at shelf scale (metres, objects of centimetres, the paper's section IV); the
 retrieved object is the paper scene's suggested ellipse of semi-axes 35 mm x 10 mm. 3D scenes
@@ -15,9 +15,9 @@ from importlib import resources
 
 import numpy as np
 
+from retrieval._scenario import Scenario
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse, Superquadric
-from retrieval.scenario import Scenario
 
 __all__ = ["BUILTIN_SCENARIOS", "builtin_scenario", "ROBOT_2D", "DRONE_3D"]
 
@@ -34,8 +34,8 @@ def _box3(c, h, eps=(0.1, 0.1), q=(0.0, 0.0, 0.0, 1.0)):
 
 
 def paper_narrow_2d():
-    """The paper's real tabletop scene (8 fitted superellipses, ``scenes/paper_narrow_2d.txt``)."""
-    text = resources.files("retrieval.planning").joinpath("scenes/paper_narrow_2d.txt").read_text()
+    """The paper's real tabletop scene (8 fitted superellipses, ``paper_narrow_2d.txt``)."""
+    text = resources.files("retrieval.scenes").joinpath("paper_narrow_2d.txt").read_text()
     rows = np.loadtxt(text.splitlines())
     obs = tuple(Superellipse(a, b, e, (x, y), t) for a, b, e, x, y, t in rows)
     return Scenario(

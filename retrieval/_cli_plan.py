@@ -1,6 +1,22 @@
-"""``retrieval plan SCENARIO --json OUT``: plan and write the plan JSON (atomically)."""
+"""``retrieval plan SCENARIO --json OUT``: plan and write the plan JSON (atomically).
+
+``--planner`` takes any name of the benchmark's planner table (:mod:`retrieval.benchmark`), so
+this command-line module sits in the top layer, beside :mod:`retrieval.cli`; it imports the
+table only for another planner than sq-voronoi, which keeps the cold start of ``retrieval plan
+NAME`` to the planner's own imports.
+"""
 
 from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from retrieval.errors import ValidationError
+from retrieval.planning import plan
+from retrieval.scenario import load_scenario, write_atomic
+from retrieval.validation import check_path, path_metrics
 
 __all__ = ["register", "run"]
 
@@ -18,20 +34,11 @@ def register(subparsers):
 
 
 def _other_planner(name, scn, args):
-    import json
+    # The benchmark package only for another planner: `retrieval plan NAME` does not pay it.
+    from retrieval.benchmark import get_planner
 
-    import numpy as np
-
-    from retrieval.errors import ValidationError
-
-    try:
-        from retrieval.benchmark import get_planner
-    except ImportError:
-        raise ValidationError("--planner", name, "unknown planner; valid: sq-voronoi") from None
     fn = get_planner(name)
     res = fn(scn)
-    from retrieval.validation import check_path, path_metrics
-
     poses = np.asarray(res.poses if res.poses is not None else np.zeros((0, 3)), float)
     out = {
         "status": res.status,
@@ -55,23 +62,14 @@ def _other_planner(name, scn, args):
 
 
 def run(args):
-    import json
-
-    from retrieval.errors import ValidationError
-    from retrieval.scenario import load_scenario, write_atomic
-
     scn = load_scenario(args.scenario)
     if args.planner != "sq-voronoi":
         out, text = _other_planner(args.planner, scn, args)
         write_atomic(args.json_out, text)
         print(f"{args.planner} {scn.name}: {out['status']} ({out.get('reason')})")
         return 0 if out["status"] == "success" else 1
-    import math
-
     if not math.isfinite(args.margin) or args.margin < 0:
         raise ValidationError("--margin", args.margin, "expected metres >= 0")
-    from retrieval.planning import plan
-
     p = plan(scn, growth=args.growth, smoothing=not args.no_smoothing, safety_margin=args.margin)
     write_atomic(args.json_out, json.dumps(p.to_dict(), indent=1))
     if p.ok:
