@@ -95,12 +95,17 @@ def test_figure_draws_the_episodes_own_plan_without_planning_again(
     default_cli_run, tmp_path, monkeypatch
 ):
     import retrieval.episode._plot as plot_mod
+    from retrieval.episode import EPISODE_PLAN_OPTIONS
     from retrieval.planning import plan
     from retrieval.scenario import Scenario
 
     _, out = default_cli_run
     d = json.loads((out / "ep.json").read_text())
-    p = plan(Scenario.from_dict(d["scenario"]), safety_margin=d["safety_margin"])
+    p = plan(
+        Scenario.from_dict(d["scenario"]),
+        safety_margin=d["safety_margin"],
+        **EPISODE_PLAN_OPTIONS,
+    )
 
     def no_plan(*a, **k):
         raise AssertionError("the figure planned again")

@@ -22,6 +22,7 @@ from retrieval.episode._report import (
 )
 from retrieval.episode._runner import (
     DEFAULT_SAFETY_MARGIN,
+    EPISODE_PLAN_OPTIONS,
     build_planning_scenario,
     match_objects,
     run_episode,
@@ -29,6 +30,7 @@ from retrieval.episode._runner import (
 from retrieval.episode._stats import quantiles, wilson_interval
 
 __all__ = [
+    "EPISODE_PLAN_OPTIONS",
     "run_episode",
     "EpisodeReport",
     "report_from_dict",

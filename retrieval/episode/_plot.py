@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 import robots
+from retrieval.episode._runner import EPISODE_PLAN_OPTIONS
 from retrieval.errors import ValidationError
 from retrieval.geometry import sq_from_dict
 from retrieval.planning import plan
@@ -343,7 +344,8 @@ def plot_episode(d, out, plan_result=None):
     scn = Scenario.from_dict(d["scenario"])
     p = plan_result
     if p is None or getattr(p, "diagram", None) is None:
-        p = plan(scn, safety_margin=float(d.get("safety_margin") or 0.0))
+        margin = float(d.get("safety_margin") or 0.0)
+        p = plan(scn, safety_margin=margin, **EPISODE_PLAN_OPTIONS)
     truth = [
         sq_from_dict(s, where=f"ground_truth[{k}]")
         for k, s in enumerate((d.get("ground_truth") or {}).get("objects", {}).values())

@@ -46,6 +46,7 @@ from retrieval.tolerances import TOL
 from retrieval.validation import body_clearances, densify
 
 __all__ = [
+    "EPISODE_PLAN_OPTIONS",
     "DEFAULT_SAFETY_MARGIN",
     "MATCH_GATE",
     "run_episode",
@@ -56,6 +57,12 @@ __all__ = [
     "planned_body",
     "follow_grasp",
 ]
+
+# Planner options of every episode plan (the figure re-plans with them too). Untightened: under
+# perception error a retrieval wants clearance all along the path, not only at its bottleneck
+# (with tightened paths seeds 14 and 42 failed: a contact and an 11 mm displacement;
+# untightened both succeed, as at 60b6968).
+EPISODE_PLAN_OPTIONS = {"tighten": False}
 
 # Default planner safety margin (metres), from measured errors: over the 96 completed episodes
 # among seeds 0-126 of `retrieval batch --episodes 200 --seed 0` (640x480, generated scenes),
@@ -382,10 +389,8 @@ def _execution_dict(ex):
 
 
 def _plan(scenario, margin, **kw):
-    # Untightened: under perception error a retrieval wants clearance all along the path, not
-    # only at its bottleneck (with tightened paths seeds 14 and 42 failed: a contact and an
-    # 11 mm displacement; untightened both succeed, as at 60b6968).
-    kw.setdefault("tighten", False)
+    for k, v in EPISODE_PLAN_OPTIONS.items():
+        kw.setdefault(k, v)
     try:
         return plan(scenario, safety_margin=margin, **kw)
     except PlanningFailure as e:
