@@ -12,7 +12,7 @@ __all__ = ["PlannerOptions", "MAX_REPAIRS", "ROADMAP_ATTEMPTS", "DEG_HALF"]
 
 DEG_HALF = float(np.deg2rad(0.5))
 MAX_REPAIRS = 40  # route attempts of one roadmap query (search, orient, smooth, validate)
-ROADMAP_ATTEMPTS = 2
+ROADMAP_ATTEMPTS = 4
 
 
 def _is_number(v):
@@ -49,10 +49,11 @@ class PlannerOptions:
     roadmap_attempts : int or None
         Route attempts of the roadmap stage (each: search, orientation, smoothing and
         validation; the edges that failed are hidden before the next); past them the complete
-        stage takes over, or without escalation the query fails. None: 2 with escalation (of
-        the roadmap's successes on the corpus, 145 of 150 took at most 2, the other 5 three or
-        four, and the complete stage solves those faster than more repairs; the paper scenes'
-        benchmark trials took 1 or 2), every repair (40) without.
+        stage takes over, or without escalation the query fails. None: 4 with escalation (of
+        the roadmap's successes on the corpus, 145 of 150 took at most 2 and all at most 4; at
+        2 the hard 2D median fell by ~10% but a corpus tunnel's roadmap then failed on its
+        attempts rather than on a disconnected graph, which the bridges stage needs), every
+        repair (40) without.
     escalate : bool
         Hand roadmap failures to the complete stage.
     route_clearance : float
