@@ -5,10 +5,10 @@ When the SQ-Voronoi roadmap cannot connect start and goal, :func:`escalate` runs
 
 * ``quick_certificate``: the certificate of infeasibility with a small cell budget
   (:mod:`retrieval.planning._certificate`; milliseconds on a plainly closed passage);
-* ``bridges`` (3D, where the roadmap is disconnected): straight
-  crossings of the tightest gaps at a fitted attitude, joined to start and goal by roadmap
-  sub-queries (:mod:`retrieval.planning._bridge`; tunnels through clusters of overlapping
-  obstacles, which have no Voronoi edge);
+* ``bridges`` (3D, where the roadmap is disconnected): straight crossings of the tightest
+  gaps at a fitted attitude, joined to start and goal by roadmap sub-queries
+  (:mod:`retrieval.planning._bridge`; tunnels through clusters of overlapping obstacles,
+  which have no Voronoi edge);
 * ``lattice``: the certified, resolution-complete C-space lattice
   (:mod:`retrieval.planning._lattice`);
 * ``certificate``: the certificate with the remaining time (it gives up quickly where start
@@ -22,9 +22,9 @@ In 3D the bridges (at most 5 s, only where the roadmap is disconnected: tunnels 
 roadmap nor sampling enters) and a short sampling run go before the lattice: the attitude
 lattice is coarse there, and sampling is fast on most scenes. A stage returns a
 :class:`~retrieval.planning.Plan` when it decides (a validated path, or a certified failure)
-and None to hand over. Adding a stage is one function
-and one entry in :data:`STAGES`. If no stage decides, the failure is ``no_path`` (or
-``time_limit``) with the bounds reached in its message, never a cause.
+and None to hand over. Adding a stage is one function and one entry in :data:`STAGES`. If no
+stage decides, the failure is ``no_path`` (or ``time_limit``) with the bounds reached in its
+message, never a cause.
 """
 
 from __future__ import annotations
@@ -219,7 +219,7 @@ def bridges(q):
 
     def leg(a, b):
         limit = min(_BRIDGE_LEG_S, max(1e-3, stop - time.perf_counter()))
-        # The raw roadmap route: the joined path is smoothed and tightened as a whole.
+        # The raw roadmap route: the joined path is tightened as a whole (q.validated).
         sub = rm.query(
             a,
             b,
