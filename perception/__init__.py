@@ -13,7 +13,7 @@ no simulator imports):
 * fit (:mod:`perception._edges` for the sub-pixel outlines, :mod:`perception._fit`, LM kernel
   in :mod:`perception._fit_kernels`): :func:`fit_superellipses`;
 * check (:mod:`perception._quality`, :mod:`perception._obstacles` with
-  :mod:`perception._enclose`): the fit's quality flags, and obstacles that contain what was
+  :mod:`retrieval.geometry._enclose`): the fit's quality flags, and obstacles that contain what was
   seen of each object by construction.
 
 :func:`perceive` (:mod:`perception._pipeline`) runs them all and times each stage. Accuracy

@@ -36,7 +36,7 @@ sides, projected onto the shelf plane), in four steps:
    the prism-like objects of ``benchmarks/bench_real_objects.py`` stick out by 0-0.2 mm at
    sigma = 2 mm).
 4. **Conservative fit.** The smallest candidate superellipse containing the grown hull
-   (:func:`perception._enclose.enclose_arrays`; the top-face fit, scaled to contain it, is a
+   (:func:`retrieval.geometry._enclose.enclose_arrays`; the top-face fit, scaled to contain it, is a
    candidate unless its quality is flagged). Where one superellipse is a poor model (its
    area exceeds :data:`SPLIT_RATIO` times the grown observed area, e.g. a mug with its
    handle, an L-shaped blob), the points are split in two by the line, across one of the
@@ -64,9 +64,9 @@ import math
 
 import numpy as np
 
-from perception._enclose import as_superellipse, enclose_arrays
-from perception._enclose_kernels import convex_hull
 from retrieval.errors import ValidationError
+from retrieval.geometry._enclose import as_superellipse, enclose_arrays
+from retrieval.geometry._enclose_kernels import convex_hull
 
 __all__ = ["object_obstacles", "PRISM_COVER", "SPLIT_RATIO", "SPLIT_GAIN", "MAX_PARTS"]
 

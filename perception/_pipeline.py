@@ -30,7 +30,6 @@ from perception._edges import (
     pixel_boxes,
     top_edge_points,
 )
-from perception._enclose import enclose
 from perception._fit import canonical_params, fit_superellipses
 from perception._heightmap import (
     _build_heightmap_cells,
@@ -55,6 +54,7 @@ from perception._types import (
 )
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
+from retrieval.geometry._enclose import enclose
 
 __all__ = ["perceive", "fit_objects"]
 

@@ -756,14 +756,6 @@ def nearest_regions_near(lab, n_mark, regions, free_idx, near_free, reach):
 
 # -- component tree of the distance transform ----------------------------------------------
 @numba.njit(cache=True, inline="always")
-def _find(parent, x):
-    while parent[x] != x:
-        parent[x] = parent[parent[x]]
-        x = parent[x]
-    return x
-
-
-@numba.njit(cache=True, inline="always")
 def _neighbours(c, h, w, pos, out):
     """Reaching cells (indices into the cell list) among the 8 neighbours of flat cell ``c``,
     in raster order, into ``out``; returns how many. ``pos`` is over the map padded by one
@@ -862,7 +854,7 @@ def _tree_kernel(dt, levels, ratio):
                 # nothing to join, and no find.
                 if parent[nb] < 0 or parent[nb] == rj:
                     continue
-                rb = _find(parent, nb)
+                rb = _root(parent, nb)
                 if rb != rj:
                     if first[rb] < first[rj]:
                         parent[rj] = rb
@@ -877,14 +869,14 @@ def _tree_kernel(dt, levels, ratio):
         roots = np.empty(n_prev + (b - a), np.int32)
         n_cur = 0
         for k in range(n_prev):
-            r = _find(parent, prev_roots[k])
+            r = _root(parent, prev_roots[k])
             kid_cur[k] = r
             if stamp[r] != i + 1:
                 stamp[r] = i + 1
                 roots[n_cur] = r
                 n_cur += 1
         for j in range(a, b):
-            r = _find(parent, j)
+            r = _root(parent, j)
             if stamp[r] != i + 1:
                 stamp[r] = i + 1
                 roots[n_cur] = r
@@ -948,7 +940,7 @@ def _tree_kernel(dt, levels, ratio):
             n_mark += 1
             final[prev_roots[q]] = n_mark
     for j in range(m):
-        r = _find(parent, j)
+        r = _root(parent, j)
         if final[r] > 0 and markers[j] == 0:
             markers[j] = final[r]
     return cells, markers

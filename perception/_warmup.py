@@ -13,7 +13,6 @@ import time
 
 import numpy as np
 
-from perception._enclose import enclose, hull_points
 from perception._pipeline import perceive
 from perception._synthetic import (
     add_depth_noise,
@@ -22,6 +21,7 @@ from perception._synthetic import (
     random_prisms,
     render_prisms,
 )
+from retrieval.geometry._enclose import enclose, hull_points
 
 __all__ = ["warm_up"]
 
@@ -48,7 +48,7 @@ def warm_up(seed=0):
         if result.status != "ok":
             raise RuntimeError(f"warm-up frame not perceived: {result.status} {result.message}")
     # The enclosing-superellipse kernels outside perceive's default path: without growth
-    # (episode bodies, mesh bounds: perception._enclose.enclose) and the hull alone.
+    # (episode bodies, mesh bounds: retrieval.geometry._enclose.enclose) and the hull alone.
     enclose(hull_points(rng.normal(0.0, 0.02, (32, 2))))
     return time.perf_counter() - t
 

@@ -293,7 +293,7 @@ def mesh_footprint(mesh, scale, position, quat):
     z_range : tuple of float
         Lowest and highest vertex (world z).
     """
-    from perception._enclose import hull_points  # pulls numba (0.8 s at import)
+    from retrieval.geometry._enclose import hull_points  # pulls numba (0.8 s at import)
 
     world = mesh_world_parts(mesh, scale, position, quat)
     polys = []
@@ -307,7 +307,7 @@ def mesh_footprint(mesh, scale, position, quat):
 
 def bounding_superellipse(polygons):
     """The smallest candidate superellipse containing a footprint's polygons
-    (:func:`perception._enclose.enclose`)."""
-    from perception._enclose import enclose, hull_points  # pulls numba (0.8 s at import)
+    (:func:`retrieval.geometry._enclose.enclose`)."""
+    from retrieval.geometry._enclose import enclose, hull_points  # pulls numba (0.8 s at import)
 
     return enclose(hull_points(np.concatenate(polygons)), n_angles=36)

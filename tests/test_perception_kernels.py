@@ -198,7 +198,8 @@ def test_warm_up_readies_the_kernels_of_the_default_path():
     import sys
 
     check = """
-from perception import _edges, _enclose_kernels, _fit_kernels, _heightmap, _plane, _points
+from perception import _edges, _fit_kernels, _heightmap, _plane, _points
+from retrieval.geometry import _enclose_kernels
 from perception import _quality, _segment_kernels
 from perception._warmup import warm_up
 

@@ -5,9 +5,9 @@ import pytest
 
 from perception import add_depth_noise, perceive
 from perception._containment import stick_out
-from perception._enclose import enclose, enclose_batch, hull_points
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
+from retrieval.geometry._enclose import enclose, enclose_batch, hull_points
 from tests._fixtures_perception import SCENES, K, T, cached_render
 
 # Analytic prisms: vertical walls, no hidden back, so everything seen is the footprint and

@@ -261,7 +261,7 @@ def planned_body(held, grasp_xy=None, tool_radius=0.0):
     Superellipse
         The body (world frame); it contains the held footprint and the tool disk.
     """
-    from perception._enclose import enclose  # pulls numba (0.8 s at import)
+    from retrieval.geometry._enclose import enclose  # pulls numba (0.8 s at import)
 
     if tool_radius <= 0:
         return held

@@ -1,4 +1,4 @@
-"""Smallest enclosing superellipses (perception._enclose, perception._enclose_kernels) against
+"""Smallest enclosing superellipses (retrieval.geometry._enclose and its kernels) against
 brute-force references: containment of every input point, minimality over the candidate
 family, hulls and growth against point clouds."""
 
@@ -9,11 +9,18 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from perception import _enclose_kernels as K
-from perception._enclose import _COARSE, _RATIOS, EPS_GRID, enclose, enclose_batch, hull_points
 from perception._obstacles import _POLY, object_obstacles
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
+from retrieval.geometry import _enclose_kernels as K
+from retrieval.geometry._enclose import (
+    _COARSE,
+    _RATIOS,
+    EPS_GRID,
+    enclose,
+    enclose_batch,
+    hull_points,
+)
 
 # F = N^(2/eps) - 1 of every input point in its enclosing shape: the axes carry a relative
 # 1e-9 of slack, so F <= 0 holds to round-off of the gauge (1e-12 is ample).
@@ -279,7 +286,7 @@ def test_warm_up_readies_the_enclose_kernels():
     here other tests have loaded them), each entry point has its one signature, and a frame
     and the episode's calls add none."""
     check = """
-from perception import _enclose_kernels as k
+from retrieval.geometry import _enclose_kernels as k
 from perception._warmup import warm_up
 
 entry = [k.enclose_sets, k.convex_hull]
@@ -287,7 +294,7 @@ assert not any(f.signatures for f in entry)
 warm_up()
 assert [len(f.signatures) for f in entry] == [1, 1], [f.signatures for f in entry]
 import numpy as np
-from perception._enclose import enclose, enclose_batch, hull_points
+from retrieval.geometry._enclose import enclose, enclose_batch, hull_points
 from retrieval.geometry import Superellipse
 sq = Superellipse(0.02, 0.01, 0.5, (0.0, 0.0), 0.3)
 enclose(sq.sample_boundary(64), [sq], n_angles=12)

@@ -1,4 +1,4 @@
-"""Compiled kernels of :mod:`perception._enclose`: convex hulls, growth, enclosing superellipses.
+"""Compiled kernels of :mod:`retrieval.geometry._enclose`: hulls, growth, enclosing superellipses.
 
 Every kernel calls only functions of this module: Numba's on-disk cache (``cache=True``) keys
 a kernel on its own module's source, and would not notice a change in another module.

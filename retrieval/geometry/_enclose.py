@@ -11,7 +11,7 @@ orientation of its minimum-area bounding rectangle (which has a side along a hul
 rotating calipers) and at the given start angles, with their centres, aspect ratios around
 the rectangle's, and exponents from :data:`EPS_GRID`; and every given start superellipse
 (e.g. a least-squares fit of the outline), scaled as it is. The search runs in
-:func:`perception._enclose_kernels.enclose_sets`, one compiled call for all sets of a batch.
+:func:`retrieval.geometry._enclose_kernels.enclose_sets`, one compiled call for all sets of a batch.
 Used for the obstacles perception hands the planner (:mod:`perception._obstacles`) and for
 the bounding superellipse of mesh objects (:mod:`robots._mesh`).
 """
@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception import _enclose_kernels as _k
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
+from retrieval.geometry import _enclose_kernels as _k
 
 __all__ = ["EPS_GRID", "enclose", "enclose_batch", "enclose_arrays", "hull_points"]
 
