@@ -17,8 +17,10 @@ Per true object kind (the mesh kinds, and the superellipse/box/cylinder prisms):
   objects are counted as ``split``);
 * containment (``perception._containment.stick_out``): how far the true footprint sticks
   out of the union of *all* obstacles handed to the planner (``result.obstacles`` where
-  perception has them, else every fitted superellipse), on a 0.25 mm raster: median, 95th
-  percentile, max over the visible objects;
+  perception has them, else every fitted superellipse; with the unseen cover,
+  ``perception.unseen_obstacles`` over the main and the side views, as episodes plan), on a
+  0.25 mm raster: median, 95th percentile, max over the visible objects, and p95 and max over
+  *all* objects (``all``: those no view showed included);
 * area overhead: area of the obstacles of the perceived objects matched to a true object
   over its true area (median, p95);
 * centre error: centroid of those obstacles against the true footprint's centroid;
@@ -26,8 +28,9 @@ Per true object kind (the mesh kinds, and the superellipse/box/cylinder prisms):
 
 ``--figure OUT.png`` draws one scene (``--figure-seed``) from above: the shelf, each object's
 true footprint (filled, the target in blue), the obstacles perception hands the planner
-(outlines, one colour per perceived object), and the parts of the footprints that stick out of
-them (red), with the depth image and the perceived segments beside it::
+(outlines, one colour per perceived object; the cover of the shelf no view saw in thin magenta),
+and the parts of the footprints that stick out of them (red), with the depth image and the
+perceived segments beside it::
 
     .venv/bin/python benchmarks/bench_real_objects.py --scenes 24 --figure results/real.png
 
@@ -73,14 +76,15 @@ TARGETS = {
 def observe(seed, n_objects, mix, cache):
     path = None
     if cache is not None:
-        path = os.path.join(cache, f"real_{mix}_{n_objects}_{seed:04d}.npz")
+        path = os.path.join(cache, f"real_{mix}_{n_objects}_{seed:04d}_views.npz")
         if os.path.exists(path):
             return path
     import robots
 
     scene = robots.generate_scene(int(seed), n_objects=int(n_objects), objects=mix)
     with robots.Simulation(scene) as sim:
-        obs = sim.observe(640, 480)
+        views = sim.observe_views(640, 480)
+        obs = views[0]
         # A mesh's footprint depends on its full 3D pose (it may tilt a little as the
         # simulator settles it): read it back whole, not only its planar pose.
         truth = [
@@ -116,6 +120,10 @@ def observe(seed, n_objects, mix, cache):
         "visible_px": np.asarray(visible),
         "target": np.asarray([t.name == scene.target for t in truth]),
         "shelf": np.array([sh.x_min, sh.x_max, sh.y_min, sh.y_max]),
+        # The side views (robots.SIDE_VIEWS): only where they saw the board is used.
+        "side_depth": np.stack([v.depth for v in views[1:]]),
+        "side_K": np.stack([v.intrinsics for v in views[1:]]),
+        "side_T": np.stack([v.camera_pose for v in views[1:]]),
     }
     if path is None:
         path = os.path.join("/tmp", f"real_{os.getpid()}_{seed}.npz")
@@ -148,17 +156,55 @@ def _obstacles(res):
     return [o.sq for o in res.objects], list(range(len(res.objects)))
 
 
-def evaluate_frame(data, res):
-    """Per true object: matched, split, stick-out (m), overhead, centre error (m)."""
-    seg = data["seg"]
-    lab = res.label_image
-    n_true = len(data["kinds"])
-    n_perc = len(res.objects)
-    # Majority true object of each perceived object (pixels of label k + 1).
-    major, fp = np.full(n_perc, -1), 0
+def perceive_frame(data, sigma, seed):
+    """``(result, obstacles, owners)`` of one frame: what this tree's perception hands the
+    planner. A tree with the unseen cover (``perception.unseen_obstacles``) perceives with its
+    hidden-part priors off, as episodes do, and adds the cover of the shelf that neither the
+    main view nor the side views saw (owner -1); the moved body's clear zone is the perceived
+    target's fit. An older tree: its obstacles alone."""
+    import perception
+
+    class _S:
+        def __init__(self, lim):
+            self.shelf = type(
+                "S", (), dict(zip(("x_min", "x_max", "y_min", "y_max"), lim, strict=True))
+            )()
+
+    depth = data["depth"]
+    if sigma > 0:
+        depth = perception.add_depth_noise(depth, sigma, 0.0, np.random.default_rng(10_000 + seed))
+    cover = hasattr(perception, "unseen_obstacles")
+    kw = {"hidden_priors": False} if cover else {}
+    params = perception.shelf_params(_S(data["shelf"]), **kw)
+    res = perception.perceive(depth, data["K"], data["T"], params=params)
+    obst, owner = _obstacles(res)
+    if not cover or res.coverage is None or "side_depth" not in data:
+        return res, obst, owner
+    cov = res.coverage
+    for k in range(len(data["side_depth"])):
+        d = data["side_depth"][k]
+        if sigma > 0:
+            rng = np.random.default_rng([20_000 + seed, k])
+            d = perception.add_depth_noise(d, sigma, 0.0, rng)
+        cov = cov.union(
+            perception.view_coverage(d, data["side_K"][k], data["side_T"][k], res.plane, cov)
+        )
+    major, _ = _majority(data, res)
+    ti = int(np.flatnonzero(data["target"])[0]) if data["target"].any() else -1
+    clear = [o.sq for k, o in enumerate(res.objects) if major[k] == ti and ti >= 0]
+    unseen = perception.unseen_obstacles(cov, known=obst, clear=clear)
+    return res, obst + list(unseen), owner + [-1] * len(unseen)
+
+
+def _majority(data, res):
+    """Majority true object of each perceived object (pixels of label k + 1; -1 where it is
+    mostly shelf or has no majority), and how many perceived objects with pixels have none."""
+    seg, lab = data["seg"], res.label_image
+    n_true, n_perc = len(data["kinds"]), len(res.objects)
     both = (lab > 0) & (seg >= -1)
     counts = np.zeros((n_perc + 1, n_true + 1), np.int64)
     np.add.at(counts, (lab[both], seg[both] + 1), 1)
+    major, fp = np.full(n_perc, -1), 0
     for k in range(n_perc):
         row = counts[k + 1]
         if row.sum() == 0:
@@ -168,7 +214,16 @@ def evaluate_frame(data, res):
             fp += 1
         else:
             major[k] = j - 1
-    obst, owner = _obstacles(res)
+    return major, fp
+
+
+def evaluate_frame(data, res, obst=None, owner=None):
+    """Per true object: matched, split, stick-out (m), overhead, centre error (m)."""
+    n_true = len(data["kinds"])
+    n_perc = len(res.objects)
+    major, fp = _majority(data, res)
+    if obst is None:
+        obst, owner = _obstacles(res)
     xy, off, pown = data["poly_xy"], data["poly_off"], data["poly_owner"]
     stick_out = _stick_out_fn()
     rows = []
@@ -211,38 +266,28 @@ def _q(v, scale=1.0):
 
 
 def run_eval(paths, sigma, min_visible):
-    from perception import add_depth_noise, perceive, shelf_params
-
-    class _S:
-        def __init__(self, lim):
-            self.shelf = type(
-                "S", (), dict(zip(("x_min", "x_max", "y_min", "y_max"), lim, strict=True))
-            )()
-
     frames = []
     for seed, path in paths:
         z = np.load(path, allow_pickle=False)
         frames.append((seed, {k: z[k] for k in z.files}))
     # Warm-up (imports, first calls) is not a frame's time.
-    d0 = frames[0][1]
-    perceive(d0["depth"], d0["K"], d0["T"], params=shelf_params(_S(d0["shelf"])))
-    rows, times, cpu, n_fp, n_distinct = [], [], [], 0, 0
+    perceive_frame(frames[0][1], 0.0, frames[0][0])
+    rows, times, cpu, n_fp, n_distinct, n_cover = [], [], [], 0, 0, []
     for seed, d in frames:
-        depth = d["depth"]
-        if sigma > 0:
-            depth = add_depth_noise(depth, sigma, 0.0, np.random.default_rng(10_000 + seed))
         t0, c0 = time.perf_counter(), time.process_time()
-        res = perceive(depth, d["K"], d["T"], params=shelf_params(_S(d["shelf"])))
+        res, obst, owner = perceive_frame(d, sigma, seed)
         times.append(time.perf_counter() - t0)
         # CPU time next to the wall clock: on a shared machine the two differ.
         cpu.append(time.process_time() - c0)
-        r, fp, _tp, distinct = evaluate_frame(d, res)
+        n_cover.append(sum(o < 0 for o in owner))
+        r, fp, _tp, distinct = evaluate_frame(d, res, obst, owner)
         for x in r:
             x["seed"] = int(seed)
         rows += r
         n_fp += fp
         n_distinct += distinct
     out = {"times_ms": _q(times, 1e3), "cpu_ms": _q(cpu, 1e3), "kinds": {}}
+    out["unseen_obstacles"] = _q(n_cover)
     out["load_average"] = os.getloadavg()
     out["precision"] = n_distinct / max(n_distinct + n_fp, 1)
     out["n_false_positive"] = n_fp
@@ -257,6 +302,8 @@ def run_eval(paths, sigma, min_visible):
             "recall": float(np.mean([r["found"] for r in vis])) if vis else float("nan"),
             "split": int(sum(r["n_perceived"] > 1 for r in vis)),
             "contain_mm": _q([r["stick_out"] for r in vis], 1e3),
+            # Every object, the ones no view showed included: what the unseen cover is for.
+            "contain_all_mm": _q([r["stick_out"] for r in sel], 1e3),
             "overhead": _q([r["overhead"] for r in vis]),
             "centre_mm": _q([r["centre"] for r in vis], 1e3),
         }
@@ -276,19 +323,12 @@ def draw_figure(path, seed, data, sigma):
     import matplotlib.pyplot as plt  # only for the figure
     from matplotlib.collections import PolyCollection  # only for the figure
 
-    from perception import add_depth_noise, perceive, shelf_params
-
-    class _S:
-        def __init__(self, lim):
-            self.shelf = type(
-                "S", (), dict(zip(("x_min", "x_max", "y_min", "y_max"), lim, strict=True))
-            )()
+    from perception import add_depth_noise
 
     depth = data["depth"]
     if sigma > 0:
         depth = add_depth_noise(depth, sigma, 0.0, np.random.default_rng(10_000 + seed))
-    res = perceive(depth, data["K"], data["T"], params=shelf_params(_S(data["shelf"])))
-    obst, owner = _obstacles(res)
+    res, obst, owner = perceive_frame(data, sigma, seed)
     stick_out = _stick_out_fn()
     xy, off, pown = data["poly_xy"], data["poly_off"], data["poly_owner"]
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.2), gridspec_kw={"width_ratios": [1, 1.25]})
@@ -316,7 +356,9 @@ def draw_figure(path, seed, data, sigma):
     cmap = plt.get_cmap("tab20")
     for sq, k in zip(obst, owner, strict=True):
         b = sq.sample_boundary(160)
-        ax1.plot(*np.vstack([b, b[:1]]).T, color=cmap(k % 20), lw=1.0)
+        # The unseen cover (owner -1) in thin magenta, the objects' obstacles by object.
+        color, lw = ("#c040c0", 0.5) if k < 0 else (cmap(k % 20), 1.0)
+        ax1.plot(*np.vstack([b, b[:1]]).T, color=color, lw=lw)
     ax1.set_aspect("equal")
     ax1.set_xlim(x0 - 0.02, x1 + 0.02)
     ax1.set_ylim(y0 - 0.02, y1 + 0.02)
@@ -391,6 +433,9 @@ def print_table(after, before=None):
         ("contain med mm", lambda k: cell("contain_mm", "median", k, "{:.1f}")),
         ("contain p95 mm", lambda k: cell("contain_mm", "p95", k, "{:.1f}")),
         ("contain max mm", lambda k: cell("contain_mm", "max", k, "{:.1f}")),
+        ("n all", lambda k: str(after["kinds"][k]["n"])),
+        ("all: p95 mm", lambda k: cell("contain_all_mm", "p95", k, "{:.1f}")),
+        ("all: max mm", lambda k: cell("contain_all_mm", "max", k, "{:.1f}")),
         ("overhead med", lambda k: cell("overhead", "median", k)),
         ("centre med mm", lambda k: cell("centre_mm", "median", k, "{:.1f}")),
     ]
@@ -465,7 +510,10 @@ def main(argv=None):
     seeds = range(args.first_seed, args.first_seed + args.scenes)
     if args.eval_only:
         paths = [
-            (s, os.path.join(args.cache, f"real_{args.objects}_{args.n_objects}_{s:04d}.npz"))
+            (
+                s,
+                os.path.join(args.cache, f"real_{args.objects}_{args.n_objects}_{s:04d}_views.npz"),
+            )
             for s in seeds
         ]
         out = run_eval(paths, args.sigma, args.min_visible_px)

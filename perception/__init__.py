@@ -15,6 +15,9 @@ no simulator imports):
 * check (:mod:`perception._quality`, :mod:`perception._obstacles` with
   :mod:`retrieval.geometry._enclose`): the fit's quality flags, and obstacles that contain what was
   seen of each object by construction.
+* unseen (:mod:`perception._unseen`): where the view saw the board (``PerceptionResult.coverage``,
+  OR-ed over further views with :func:`view_coverage`), and :func:`unseen_obstacles`, which
+  covers the rest of the shelf: what no view saw may hold an object.
 
 :func:`perceive` (:mod:`perception._pipeline`) runs them all and times each stage. Accuracy
 measures for tests and benchmarks: :mod:`perception._metrics`, and the containment of true
@@ -66,10 +69,20 @@ _LAZY = {
     "fit_superellipse": "perception._fit",
     "fit_superellipses": "perception._fit",
     "eps_from_area_ratio": "perception._fit",
+    "FloorCoverage": "perception._unseen",
+    "floor_coverage": "perception._unseen",
+    "view_coverage": "perception._unseen",
+    "unseen_obstacles": "perception._unseen",
+    "RECT_EPS": "perception._unseen",
 }
 
 __all__ = [
     "perceive",
+    "FloorCoverage",
+    "floor_coverage",
+    "view_coverage",
+    "unseen_obstacles",
+    "RECT_EPS",
     "shelf_params",
     "ROI_MARGIN",
     "PerceptionParams",

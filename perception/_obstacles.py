@@ -55,7 +55,10 @@ third of an object's depth is seen); the part hidden behind the neighbour is the
 
 What no single view can bound: parts lower than the height threshold of the object points
 (about 1 cm at 2 mm depth noise), and protrusions hidden behind or in front of an object
-beyond these priors.
+beyond these priors. A caller that covers the unseen shelf itself
+(:func:`perception.unseen_obstacles`, as episodes do) turns both priors off
+(``PerceptionParams.hidden_priors``): what an object hides of itself is unseen board, inside
+that cover by construction, and the obstacle needs to hold only what was seen.
 """
 
 from __future__ import annotations

@@ -52,6 +52,7 @@ from perception._types import (
     PerceptionParams,
     PerceptionResult,
 )
+from perception._unseen import floor_coverage
 from retrieval.errors import ValidationError
 from retrieval.geometry import Superellipse
 from retrieval.geometry._enclose import enclose
@@ -277,8 +278,10 @@ def _segment_obstacles(labels, fits, uv, heights, obj_label, plane, origin, f, p
         h_top = fit[1] if fit is not None else float(np.percentile(h, 95))
         bad = fit is None or any(r in fit[2].reason.split(";") for r in _BAD_FIT)
         d, ext, delta = obstacle_geometry(p, h, cam_uv, cam_h, f, h_top, band)
+        if not params.hidden_priors:
+            ext = 0.0
         start = None if bad else _plane_sq(fit[0], plane)
-        if fit is not None and not fit[4].all():
+        if params.hidden_priors and fit is not None and not fit[4].all():
             # Outline points on an occlusion edge: a neighbour in front hides the object there.
             # Its hidden part lies towards the camera, at most the seen half extent along the
             # view (OCCLUDED_PRIOR): the occluded outline points moved that far stand for it.
@@ -338,7 +341,9 @@ def _object_mask(label_image, box, k):
     return mask
 
 
-def _empty(status, plane, n_dropped, timings, shape, n_points, message, hm=None, lab=None):
+def _empty(
+    status, plane, n_dropped, timings, shape, n_points, message, hm=None, lab=None, coverage=None
+):
     label_image = np.full(shape, -1, np.int32) if lab is None else lab
     return PerceptionResult(
         status=status,
@@ -350,6 +355,7 @@ def _empty(status, plane, n_dropped, timings, shape, n_points, message, hm=None,
         heightmap=hm,
         n_points=int(n_points),
         message=message,
+        coverage=coverage,
     )
 
 
@@ -399,7 +405,10 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
         return _empty(STATUS_NO_PLANE, None, 0, timings, shape, len(points), "no shelf plane")
 
     t = time.perf_counter()
-    keep, heights, _ = object_points(points, pixel, shape, plane, K, origin, params, heights)
+    keep, heights, thr = object_points(points, pixel, shape, plane, K, origin, params, heights)
+    coverage = None
+    if params.roi is not None:
+        coverage = floor_coverage(points, heights, params.roi, band=thr)
     label_image = np.full(shape[0] * shape[1], -1, np.int32)
     scatter(label_image, pixel, np.zeros((), np.int32))
     timings["filter"] = time.perf_counter() - t
@@ -414,6 +423,7 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
             len(points),
             "no object points",
             lab=label_image.reshape(shape),
+            coverage=coverage,
         )
 
     t = time.perf_counter()
@@ -500,4 +510,5 @@ def perceive(depth, intrinsics, camera_pose, *, params=None):
         heightmap=hm,
         n_points=int(len(points)),
         message="" if objects else "no object large enough",
+        coverage=coverage,
     )

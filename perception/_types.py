@@ -94,6 +94,11 @@ class PerceptionParams:
         everything above the plane.
     max_height : float
         Points higher than this above the plane are not object points (m).
+    hidden_priors : bool
+        Extend each obstacle over what the view may hide of its object (the unseen back and
+        the part behind an occluding neighbour, :mod:`perception._obstacles`). Off when the
+        caller covers the unseen shelf itself (:func:`perception.unseen_obstacles`): the
+        hidden parts are then inside that cover, by construction.
     seed : int
         Seeds RANSAC and the sub-sampling.
     """
@@ -122,12 +127,17 @@ class PerceptionParams:
     mask_iou_min: float = 0.85
     roi: tuple | None = None
     max_height: float = 1.0
+    hidden_priors: bool = True
     seed: int = 0
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("up", "fit_loss", "roi"):
+                continue
+            if f.name == "hidden_priors":
+                if not isinstance(v, bool | np.bool_):
+                    raise ValidationError(f"params.{f.name}", v, "expected True or False")
                 continue
             if not np.isfinite(v) or v < 0:
                 raise ValidationError(f"params.{f.name}", v, "expected a finite value >= 0")
@@ -350,6 +360,9 @@ class PerceptionResult:
     n_points : int
         Valid depth pixels.
     message : str
+    coverage : perception._unseen.FloorCoverage or None
+        Where the view saw the shelf surface (over ``params.roi``; None without one): the
+        input of :func:`perception.unseen_obstacles`.
     """
 
     status: str
@@ -361,6 +374,7 @@ class PerceptionResult:
     heightmap: HeightMap | None = field(default=None, repr=False)
     n_points: int = 0
     message: str = ""
+    coverage: object = field(default=None, repr=False)
 
     @property
     def superellipses(self):

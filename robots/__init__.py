@@ -21,7 +21,7 @@ from robots._drone import DroneSimulation, FlightReport
 from robots._generate import ExitCheck, check_exit, generate_scene, narrow_passages
 from robots._report import ExecutionReport, Observation
 from robots._scene import OBJECT_KINDS, SceneObject, ShelfScene, ShelfSpec, load_scene, save_scene
-from robots._sim import Simulation
+from robots._sim import SIDE_VIEWS, Simulation
 from robots._video import VideoSpec
 
 __all__ = [
@@ -38,6 +38,7 @@ __all__ = [
     "ExitCheck",
     "narrow_passages",
     "Simulation",
+    "SIDE_VIEWS",
     "Observation",
     "ExecutionReport",
     "DroneSimulation",

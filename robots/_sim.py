@@ -167,6 +167,9 @@ BOX_SLACK = 1e-4
 _OBS_CACHE = {}
 OBSERVATION_TABLE = Path(__file__).parent / "data" / "observation_poses.json"
 _OBS_SEARCH_VERSION = 1  # bump when observation_q's search changes
+# Side offsets (m) of the views after the main one: from the main view alone, 25 of the 30
+# contacts of the mixed 200-seed batch at 653e8c3 were with objects it did not see.
+SIDE_VIEWS = (-0.2, 0.2)
 
 
 def motor_gain(time_step):
@@ -424,45 +427,65 @@ class Simulation:
         return out
 
     # -- observation ------------------------------------------------------------------------
-    def observation_q(self, max_height=None, tol=0.01):
+    def observation_q(self, max_height=None, tol=0.01, lateral=0.0):
         """Joint angles of the highest reachable camera pose looking down at the shelf.
 
         The Gen3's wrist cannot fold far enough to look straight down from above the ceiling
         (joint 6 would need about 2.5 rad, its limit is 2.05), so the camera looks down and
         back at the interior centre on the board from a point above the open front: for
-        ``x`` in ``x_max + {0, 0.1, 0.2}`` m on the centre line, the largest height (bisection
-        to ``tol``, at most ``max_height`` above the board, default 1.5 m) with IK success
-        (1 mm, 0.5 deg) and no contact with the shelf; the highest of these wins.
+        ``x`` in ``x_max + {0, 0.1, 0.2}`` m on the centre line, the largest height
+        (bisection to ``tol``, at most ``max_height`` above the board, default 1.5 m) with IK
+        success (1 mm, 0.5 deg) and no contact with the shelf; the highest of these wins.
+        ``lateral``: a side view (:data:`SIDE_VIEWS`, to see behind what hides objects from
+        the main view), ``lateral`` metres off the centre line, from ``x_max + {0.15, 0.25}``
+        and between the side walls' top and the ceiling's underside (the arm cannot reach
+        above the ceiling off the centre line). None where a side view is unreachable; the
+        main view raises ValidationError.
         """
-        if self._obs_q is not None and max_height is None:
+        lateral = float(lateral)
+        if self._obs_q is not None and max_height is None and lateral == 0.0:
             return self._obs_q
-        key = (self.scene.shelf, max_height, tol)
+        key = (self.scene.shelf, max_height, tol, lateral)
         if key not in _OBS_CACHE:
             shipped = _observation_table().get(observation_table_key(*key))
             if shipped is not None:
-                _OBS_CACHE[key] = np.array(shipped, float)
-        if key in _OBS_CACHE:
+                _OBS_CACHE[key] = None if shipped == "unreachable" else np.array(shipped, float)
+        if key not in _OBS_CACHE:
+            _OBS_CACHE[key] = self._search_observation_q(max_height, tol, lateral)
+        if max_height is None and lateral == 0.0:
             self._obs_q = _OBS_CACHE[key]
-            return self._obs_q
-        return self._search_observation_q(max_height, tol)
+        return _OBS_CACHE[key]
 
-    def _search_observation_q(self, max_height=None, tol=0.01):
-        key = (self.scene.shelf, max_height, tol)
+    def _search_observation_q(self, max_height=None, tol=0.01, lateral=0.0):
         sh = self.scene.shelf
         cx, cy = sh.center
         aim = (cx, cy, sh.z_board)
-        z_lo = sh.z_board + sh.ceiling_height + sh.wall_thickness + 0.05
-        z_hi = sh.z_board + (1.5 if max_height is None else float(max_height))
+        y = cy + float(lateral)
+        if lateral == 0.0:
+            z_lo = sh.z_board + sh.ceiling_height + sh.wall_thickness + 0.05
+            z_hi = sh.z_board + (1.5 if max_height is None else float(max_height))
+            xs = sh.x_max + np.array([0.0, 0.1, 0.2])
+        else:
+            # Off the centre line the arm cannot reach above the ceiling: a side view looks in
+            # through the open front from below the ceiling's underside (every ray to the board
+            # then descends, so the ceiling hides nothing of it) and above the side walls.
+            z_lo = sh.z_board + sh.wall_height + 0.1
+            z_hi = sh.z_board + sh.ceiling_height - 0.01
+            if max_height is not None:
+                z_hi = min(z_hi, sh.z_board + float(max_height))
+            xs = sh.x_max + np.array([0.15, 0.25])
         # The look-down pose folds the wrist far from the rest pose: a few fixed restarts.
         seeds = [(0.0, 0.26, np.pi, -2.27, 0.0, -0.96, np.pi / 2), REST_POSE]
         seeds += list(np.random.default_rng(0).uniform(-2, 2, (12, N_ARM)))
+        if lateral != 0.0 and self._obs_q is not None:
+            seeds.insert(0, self._obs_q)  # a side view is a short move from the main one
 
         def attempt(x, z):
-            T = look_at_pose((x, cy, z), aim, up=(-1.0, 0.0, 0.0))
+            T = look_at_pose((x, y, z), aim, up=(-1.0, 0.0, 0.0))
             quat = Rotation.from_matrix(T[:3, :3]).as_quat()
             for seed in seeds:
                 r = self.ik.solve(
-                    [x, cy, z],
+                    [x, y, z],
                     quat,
                     seed=np.clip(seed, JOINT_LOWER, JOINT_UPPER),
                     link=CAMERA_LINK,
@@ -473,7 +496,7 @@ class Simulation:
             return None
 
         best, best_z = None, -np.inf
-        for x in sh.x_max + np.array([0.0, 0.1, 0.2]):
+        for x in xs:
             q_lo = attempt(x, z_lo)
             if q_lo is None:
                 continue
@@ -490,11 +513,8 @@ class Simulation:
                         lo, q_best = mid, q
             if lo > best_z:
                 best, best_z = q_best, lo
-        if best is None:
+        if best is None and lateral == 0.0:
             raise ValidationError("shelf", sh, "no collision-free camera pose over the shelf")
-        _OBS_CACHE[key] = best
-        if max_height is None:
-            self._obs_q = best
         return best
 
     @contextlib.contextmanager
@@ -527,14 +547,17 @@ class Simulation:
         T[:3, 3] = pos
         return T
 
-    def observe(self, width=640, height=480, fov_deg=60.0, max_height=None):
-        """Move to the observation pose and render the wrist camera.
+    def observe(self, width=640, height=480, fov_deg=60.0, max_height=None, lateral=0.0):
+        """Move to an observation pose (see :meth:`observation_q`) and render the wrist camera.
 
         Returns
         -------
-        Observation
+        Observation or None
+            None for a side view (``lateral != 0``) that the arm cannot reach.
         """
-        q = self.observation_q(max_height)
+        q = self.observation_q(max_height, lateral=lateral)
+        if q is None:
+            return None
         self._set_arm(q)
         cam = PinholeCamera(width, height, fov_deg)
         T = self.camera_pose()
@@ -550,6 +573,30 @@ class Simulation:
             width=cam.width,
             height=cam.height,
         )
+
+    def observe_views(self, width=640, height=480, fov_deg=60.0, laterals=None):
+        """The main view, then each reachable side view; the arm ends in the main pose.
+
+        Parameters
+        ----------
+        laterals : sequence of float, optional
+            Side offsets (m) of the views after the main one (default :data:`SIDE_VIEWS`).
+
+        Returns
+        -------
+        list of Observation
+            The main view first; unreachable side views are left out.
+        """
+        laterals = SIDE_VIEWS if laterals is None else tuple(float(v) for v in laterals)
+        views = [self.observe(width, height, fov_deg)]
+        for dy in laterals:
+            if dy == 0.0:
+                continue
+            o = self.observe(width, height, fov_deg, lateral=dy)
+            if o is not None:
+                views.append(o)
+        self._set_arm(self.observation_q())
+        return views
 
     # -- external views ---------------------------------------------------------------------
     def default_view(self):
@@ -1350,7 +1397,7 @@ def shared_simulation(scene, **options):
             sim.close()
 
 
-def observation_table_key(shelf, max_height=None, tol=0.01):
+def observation_table_key(shelf, max_height=None, tol=0.01, lateral=0.0):
     """Key of a shipped observation pose: a hash of everything the search depends on (the
     shelf, the arm's URDF and base offset, the search's arguments and version, PyBullet's API
     version, whose IK and collision queries the search runs)."""
@@ -1365,6 +1412,8 @@ def observation_table_key(shelf, max_height=None, tol=0.01):
         "search": _OBS_SEARCH_VERSION,
         "pybullet": p.getAPIVersion(),
     }
+    if lateral:  # the main view's key predates side views
+        d["lateral"] = float(lateral)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:32]
 
 
@@ -1394,7 +1443,12 @@ def write_observation_table(scenes=None):
     for sc in scenes:
         with Simulation(sc) as sim:
             q = sim._search_observation_q()
-        poses[observation_table_key(sc.shelf)] = [float(v) for v in q]
+            sim._obs_q = q
+            poses[observation_table_key(sc.shelf)] = [float(v) for v in q]
+            for dy in SIDE_VIEWS:
+                qs = sim._search_observation_q(lateral=dy)
+                key = observation_table_key(sc.shelf, lateral=dy)
+                poses[key] = "unreachable" if qs is None else [float(v) for v in qs]
     text = json.dumps({"about": "robots._sim.write_observation_table", "poses": poses}, indent=1)
     write_atomic(OBSERVATION_TABLE, text + "\n")
     _OBS_TABLE.clear()

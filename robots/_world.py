@@ -48,6 +48,7 @@ BOX_EPS = 0.05
 POST_OFFSET = 0.08
 DENSITY = 400.0  # kg/m^3: light household objects
 FRICTION = 0.5
+MESH_ROLLING_FRICTION = 0.002  # Bullet rolling friction of mesh objects (a toy ball rests)
 
 _PALETTE = np.array(
     [
@@ -266,7 +267,10 @@ def _build_mesh_object(p, cid, obj, rgba, mass=None, pose=None):
         body,
         -1,
         lateralFriction=FRICTION,
-        rollingFriction=0.0,
+        # Without rolling resistance a ball (the soccer ball) dropped by the settling keeps
+        # rolling: 8 of 200 mixed episodes failed on a ball that moved 4-15 mm while nothing
+        # touched it.
+        rollingFriction=MESH_ROLLING_FRICTION,
         spinningFriction=0.001,
         # Bullet would inflate every hull by its collision margin: the shape is the mesh.
         collisionMargin=0.0,

@@ -70,6 +70,27 @@ def detour_scene(intrusion=0.01):
     )
 
 
+def hidden_scene():
+    """A tall box stands across the lower part of the shelf in front of the target, from the
+    lower wall up to y = -0.09: the way out goes above it. In its shadow, seen from the main
+    view, a low cylinder (3 cm tall) stands just above the target's straight line to the box's
+    upper corner: the shortest way out runs through it."""
+    import robots
+    from retrieval.geometry import Superellipse
+
+    sh = _shelf()
+    tgt = robots.SceneObject("target", Superellipse(0.035, 0.01, 1.0, (0.06, -0.116), 0.0), TALL)
+    lo, hi = sh.y_min + 0.004, -0.09
+    box = Superellipse(0.03, (hi - lo) / 2, 0.1, (0.28, (lo + hi) / 2), 0.0)
+    low = Superellipse(0.012, 0.012, 1.0, (0.17, -0.095), 0.0)
+    objs = (
+        tgt,
+        robots.SceneObject("box", box, 0.3),
+        robots.SceneObject("low", low, 0.03, kind="cylinder"),
+    )
+    return robots.ShelfScene(sh, objs, "target", name="hidden")
+
+
 def blocked_scene(gap=0.008):
     """A row of blocks across the whole shelf in front of the target, every gap (also at the
     walls) ``gap`` wide: narrower than the target's 20 mm minor width, so no exit exists."""

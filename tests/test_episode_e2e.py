@@ -12,7 +12,13 @@ import pytest
 
 from retrieval.cli import main
 from retrieval.episode import DISPLACEMENT_TOL, report_from_dict, run_episode
-from tests._fixtures_episode import SIZE, blocked_scene, detour_scene, flat_target_scene
+from tests._fixtures_episode import (
+    SIZE,
+    blocked_scene,
+    detour_scene,
+    flat_target_scene,
+    hidden_scene,
+)
 
 pytest.importorskip("pybullet")
 pytest.importorskip("cv2")
@@ -156,14 +162,12 @@ def test_regression_obstacle_shifted_2cm_reports_the_contact():
     shortest roadmap route (route_clearance 0) takes that straight way; the default widest
     route happens to clear the real block too, which would not test the contact reporting."""
     opts = {"route_clearance": 0.0}
-    honest = run_episode(detour_scene(), image_size=SIZE, planner_options=opts)
+    # On the perceived objects alone: the unseen cover would hold the real block's cells
+    # (the views see it there) and route around the wrong obstacle.
+    kw = {"image_size": SIZE, "planner_options": opts, "unseen_space": "ignore"}
+    honest = run_episode(detour_scene(), **kw)
     assert honest.success, f"{honest.reason}: {honest.detail}"
-    r = run_episode(
-        detour_scene(),
-        image_size=SIZE,
-        obstacle_offsets={"block": (0.0, 0.02)},
-        planner_options=opts,
-    )
+    r = run_episode(detour_scene(), obstacle_offsets={"block": (0.0, 0.02)}, **kw)
     assert not r.success
     assert r.reason == "contact_during_execution", r.detail
     assert "block" in {c["body_b"] for c in r.execution["contacts"]}
@@ -173,6 +177,43 @@ def test_regression_obstacle_shifted_2cm_reports_the_contact():
     assert honest.clearance["true_geometry"] > 0.0
     # ... while the plan, on the wrong obstacle, believed it had clearance.
     assert r.clearance["planned"] > 0.005
+
+
+def test_regression_obstacle_shifted_2cm_is_caught_by_the_unseen_cover():
+    """The same wrong obstacle with the unseen shelf covered: the views saw the block's points
+    where it really stands, the wrong obstacle does not hold them, so the cover does."""
+    r = run_episode(
+        detour_scene(),
+        image_size=SIZE,
+        obstacle_offsets={"block": (0.0, 0.02)},
+        planner_options={"route_clearance": 0.0},
+        unseen_space="cover",
+    )
+    assert r.perception["unseen"]["n_obstacles"] > 0
+    assert not (r.execution or {}).get("contacts"), r.detail
+    assert r.reason != "contact_during_execution"
+
+
+@pytest.mark.parametrize("unseen", ["prefer", "cover", "ignore"])
+def test_regression_object_hidden_behind_a_box_is_not_touched(unseen):
+    """A low cylinder that the main view does not see (0 px), in a tall box's shadow on the
+    shortest way out (the mixed batch at 653e8c3: 25 of its 30 contacts were with objects
+    perception had not seen). Planned on the perceived objects alone (``ignore``) the target
+    runs into it; with the unseen shelf covered it goes around, touching nothing."""
+    r = run_episode(
+        hidden_scene(),
+        image_size=SIZE,
+        planner_options={"route_clearance": 0.0},
+        unseen_space=unseen,
+    )
+    assert r.perception["unmatched_true"] == ["low"]  # the premise: perception missed it
+    touched = {c["body_b"] for c in (r.execution or {}).get("contacts", [])}
+    if unseen == "ignore":
+        assert r.reason == "contact_during_execution" and touched == {"low"}
+    else:
+        assert r.perception["unseen"]["used"] == "cover"
+        assert r.success, f"{r.reason}: {r.detail}"
+        assert not touched
 
 
 def test_empty_looking_shelf_fails_as_nothing_seen():

@@ -332,4 +332,27 @@ def test_shipped_observation_pose_is_the_searched_one():
         assert key in sim_mod._observation_table()
         shipped = sim.observation_q()
         searched = sim._search_observation_q()
-    np.testing.assert_array_equal(shipped, searched)
+        np.testing.assert_array_equal(shipped, searched)
+        for dy in sim_mod.SIDE_VIEWS:
+            key = sim_mod.observation_table_key(sim.scene.shelf, lateral=dy)
+            assert key in sim_mod._observation_table()
+            np.testing.assert_array_equal(
+                sim.observation_q(lateral=dy), sim._search_observation_q(lateral=dy)
+            )
+
+
+def test_side_views_see_the_shelf_from_both_sides_and_the_arm_returns():
+    with robots.Simulation(robots.default_scene()) as sim:
+        views = sim.observe_views(160, 120)
+        q_after = sim.arm_q()
+        q_main = sim.observation_q()
+    assert len(views) == 1 + len(sim_mod.SIDE_VIEWS)
+    ys = sorted(v.camera_pose[1, 3] for v in views)
+    # The side cameras stand 0.2 m to either side of the main one (IK to 1 mm).
+    assert ys[-1] - ys[0] == pytest.approx(0.4, abs=0.01)
+    shelf = robots.default_scene().shelf
+    for v in views[1:]:
+        # Below the ceiling's underside: every ray to the board descends outside the ceiling.
+        assert v.camera_pose[2, 3] < shelf.z_board + shelf.ceiling_height
+        assert np.isfinite(v.depth).mean() > 0.3
+    np.testing.assert_allclose(q_after, q_main, atol=1e-9)

@@ -8,9 +8,10 @@ from pathlib import Path
 
 from retrieval.episode._plot import plot_episode
 from retrieval.episode._runner import run_episode
+from retrieval.errors import ValidationError
 from retrieval.scenario import write_atomic
 
-__all__ = ["register", "run", "add_scene_options"]
+__all__ = ["register", "run", "add_scene_options", "scene_kwargs"]
 
 
 def add_scene_options(p):
@@ -30,6 +31,39 @@ def add_scene_options(p):
         help="Gaussian depth noise sigma in metres (default 0.002: a wrist RGB-D sensor at"
         " shelf range, see perception.WRIST_DEPTH_NOISE)",
     )
+    p.add_argument(
+        "--unseen",
+        choices=("prefer", "cover", "ignore"),
+        default="prefer",
+        help="shelf that no camera view saw: an obstacle (cover: safe by construction for"
+        " objects at least 8 mm across), free (ignore: only the perceived objects block), or"
+        " an obstacle unless it blocks every route (prefer, the default)",
+    )
+    p.add_argument(
+        "--side-views",
+        default=None,
+        metavar="DY,DY",
+        help="lateral offsets in metres of the views after the main one (default -0.2,0.2;"
+        " 'none': the main view alone)",
+    )
+
+
+def scene_kwargs(args):
+    """The run_episode keywords of :func:`add_scene_options`' options (``--objects`` and
+    ``--noise`` aside)."""
+    kw = {"unseen_space": args.unseen}
+    if args.side_views is not None:
+        text = args.side_views.strip()
+        if text.lower() == "none":
+            kw["side_views"] = ()
+        else:
+            try:
+                kw["side_views"] = [float(v) for v in text.split(",")]
+            except ValueError:
+                raise ValidationError(
+                    "--side-views", args.side_views, "expected metres like -0.2,0.2 or none"
+                ) from None
+    return kw
 
 
 def register(subparsers):
@@ -104,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         objects=args.objects,
         depth_noise=args.noise,
         artifacts=artifacts,
+        **scene_kwargs(args),
     )
     d = rep.to_dict()
     write_atomic(json_out, json.dumps(d, indent=2, allow_nan=False))

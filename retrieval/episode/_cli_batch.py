@@ -6,7 +6,7 @@ import argparse
 
 from perception import WRIST_DEPTH_NOISE
 from retrieval.episode._batch import format_batch_summary, run_batch
-from retrieval.episode._cli import add_scene_options
+from retrieval.episode._cli import add_scene_options, scene_kwargs
 
 __all__ = ["register", "run"]
 
@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         "image_size": [int(v) for v in args.image_size],
         "objects": args.objects,
         "depth_noise": WRIST_DEPTH_NOISE if args.noise is None else float(args.noise),
+        **scene_kwargs(args),
     }
     if args.margin is not None:
         kwargs["safety_margin"] = float(args.margin)

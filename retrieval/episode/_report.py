@@ -181,6 +181,16 @@ def format_summary(d):
                 else ""
             )
         )
+    u = p.get("unseen") or {}
+    if u:
+        avoided = "avoided" if u.get("used") == "cover" else "not avoided"
+        if u.get("mode") == "ignore":
+            avoided = "ignored"
+        lines.append(
+            f"  unseen      {u.get('n_views')} views, board seen free on"
+            f" {100 * (u.get('free_fraction') or 0):.0f}% of the shelf; unobserved shelf"
+            f" {avoided} ({u.get('mode')})" + ("; it blocks every route" if u.get("blocks") else "")
+        )
     c = d.get("clearance") or {}
     if c:
         lines.append(

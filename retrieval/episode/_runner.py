@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,15 @@ REFERENCE_TIME_LIMIT = 60.0  # seconds for the ground-truth feasibility plan
 # Seconds for each of the robot's own plans (one per margin tried): a robot that cannot find a
 # path in a minute on a ten-object shelf reports ``time_limit`` rather than stalling a batch.
 PLAN_TIME_LIMIT = 60.0
-RUNG_TIME_LIMIT = 3.0  # seconds for each margin before the last (then the margin is relaxed)
+# Seconds for each margin before the last (then the margin is relaxed). A wall-clock budget
+# makes a plan that needs about as long depend on the machine's load: at 3 s, with the unseen
+# cover's extra obstacles, 45 of 200 episodes hit it and a seed's plan changed between two runs.
+RUNG_TIME_LIMIT = 10.0
+# Width (m) below which an unseen sliver of shelf is left free (perception.unseen_obstacles):
+# about the thinnest object of the generated scenes (a blob, 6.6 mm across at its narrowest
+# over seeds 0-59; the next, a domino, 12.6 mm). A looser 2 cm let 2 of 40 episodes touch.
+UNSEEN_MIN_WIDTH = 0.008
+UNSEEN_MODES = ("prefer", "cover", "ignore")
 
 MATCH_GATE = 0.03  # metres: a fitted centre farther than this from a true one is no match
 
@@ -397,6 +406,57 @@ def _plan(scenario, margin, **kw):
         return _FailedPlan(e.reason, str(e))
 
 
+def _neighbour_obstacles(objs, target, shift):
+    """Every part perception hands over for the objects other than ``target`` (an index into
+    ``objs``), moved by its object's fault-injection offset (``shift``: index -> (dx, dy))."""
+    out = []
+    for j, o in enumerate(objs):
+        if j == target:
+            continue
+        dx, dy = shift.get(j, (0.0, 0.0))
+        for part in getattr(o, "parts", ()) or (o.sq,):
+            out.append(part.with_pose((part.center[0] + dx, part.center[1] + dy), part.theta))
+    return out
+
+
+def _with_priors(perc, keep, depth, obs, params):
+    """The kept objects of ``perc`` with obstacles grown by perception's hidden-part priors
+    (perceived again with them on: the priors change the parts only), or None when the second
+    pass does not find the same objects."""
+    again = perception.perceive(
+        depth, obs.intrinsics, obs.camera_pose, params=replace(params, hidden_priors=True)
+    )
+    objs = [again.objects[j] for j in keep if j < len(again.objects)]
+    first = [perc.objects[j] for j in keep]
+    same = len(again.objects) == len(perc.objects) and all(
+        np.allclose(a.sq.center, b.sq.center) for a, b in zip(objs, first, strict=True)
+    )
+    return objs if same else None
+
+
+def _plan_rungs(scn, margin, explicit, planner_options):
+    """Plan down the margin schedule: ``(plan, tried, margin used)``.
+
+    Default margin: a preference, not a wall. Where the passage is too narrow for it, or no
+    route keeps it through the turns, halve it, then plan without (the report says which
+    margin was used). An explicit margin is used as given.
+    """
+    rungs = list(dict.fromkeys([margin] if explicit else [margin, margin / 2, 0.0]))
+    tried = []
+    for m in rungs:
+        # Every rung gets the planner's complete stage (where the roadmap fails to keep a
+        # margin, the lattice often still finds a path keeping it); the rungs before the
+        # last get a shorter time limit, and running out of it also relaxes the margin.
+        last = m == rungs[-1]
+        opts = {"time_limit": PLAN_TIME_LIMIT if last else RUNG_TIME_LIMIT}
+        plan = _plan(scn, m, **{**opts, **(planner_options or {})})
+        tried.append({"margin": m, "status": plan.status, "reason": plan.reason})
+        retry = MARGIN_RETRY_REASONS + (() if last else ("time_limit",))
+        if plan.status == "success" or plan.reason not in retry:
+            break
+    return plan, tried, m
+
+
 class _FailedPlan:
     """A planner that raised instead of returning a failed plan looks like one."""
 
@@ -440,6 +500,8 @@ def run_episode(
     objects=None,
     depth_noise=None,
     artifacts=None,
+    side_views=None,
+    unseen_space="prefer",
 ):
     """Run one retrieval episode and report it.
 
@@ -467,6 +529,20 @@ def run_episode(
     depth_noise : float, optional
         Gaussian z-noise (m) added to the depth image, seeded by the episode's seed (default
         ``perception.WRIST_DEPTH_NOISE``, 2 mm: a wrist RGB-D sensor at shelf range).
+    side_views : sequence of float, optional
+        Lateral offsets (m) of the camera views taken after the main one (default
+        ``robots.SIDE_VIEWS``; ``()``: the main view alone). They shrink the part of the shelf
+        that no view saw: every cell of it that no perceived object covers is an obstacle
+        (:func:`perception.unseen_obstacles`) unless ``unseen_space`` is ``"ignore"``.
+    unseen_space : {"prefer", "cover", "ignore"}
+        ``"cover"``: the shelf that no view saw is an obstacle (safe by construction for
+        objects at least :data:`UNSEEN_MIN_WIDTH` across); where no path avoids it, the
+        episode fails with ``no_path`` and a detail saying whether the perceived objects
+        alone would let it through. ``"ignore"``: only the perceived objects are obstacles,
+        each extended by perception's priors for its hidden parts (plans may run through
+        objects no view saw). ``"prefer"`` (default): the cover, and where it blocks every
+        route the plan on the perceived objects alone; ``perception.unseen.used`` says which
+        the executed plan avoided.
     artifacts : dict, optional
         Receives what the report does not carry: ``"plan"``, the robot's last plan (its
         diagram included), once planning has run. ``retrieval episode`` draws its figure from
@@ -479,6 +555,15 @@ def run_episode(
     w, h = _check_args(safety_margin, image_size)
     if objects is not None and objects not in ("sq", "mesh", "mixed"):
         raise ValidationError("objects", objects, "expected 'sq', 'mesh' or 'mixed'")
+    if side_views is not None:
+        try:
+            side_views = tuple(float(v) for v in side_views)
+        except (TypeError, ValueError):
+            raise ValidationError("side_views", side_views, "expected offsets in metres") from None
+        if not all(np.isfinite(v) and abs(v) <= 0.5 for v in side_views):
+            raise ValidationError("side_views", side_views, "expected offsets within 0.5 m")
+    if unseen_space not in UNSEEN_MODES:
+        raise ValidationError("unseen_space", unseen_space, f"expected one of {UNSEEN_MODES}")
     if depth_noise is not None and not (np.isfinite(depth_noise) and 0 <= depth_noise <= 0.05):
         raise ValidationError("depth_noise", depth_noise, "expected metres in [0, 0.05]")
     margin = DEFAULT_SAFETY_MARGIN if safety_margin is None else float(safety_margin)
@@ -545,7 +630,8 @@ def run_episode(
         sim = stack.enter_context(robots._sim.shared_simulation(shelf))
         lap("sim_setup", t0)
         t0 = _clock()
-        obs = sim.observe(w, h)
+        views = sim.observe_views(w, h, laterals=side_views)
+        obs = views[0]
         lap("observe", t0)
 
         t0 = _clock()
@@ -556,9 +642,23 @@ def run_episode(
                 depth = perception.add_depth_noise(depth, noise, 0.0, rng)
             # The robot knows its shelf: only points above the interior can be objects, which
             # keeps objects that touch a wall apart from the wall.
-            perc = perception.perceive(
-                depth, obs.intrinsics, obs.camera_pose, params=perception.shelf_params(shelf)
-            )
+            # With the unseen shelf covered (below), the obstacles need not guess what the
+            # view hides of their objects: that is unseen board, inside the cover.
+            params = perception.shelf_params(shelf, hidden_priors=unseen_space == "ignore")
+            perc = perception.perceive(depth, obs.intrinsics, obs.camera_pose, params=params)
+            coverage = perc.coverage
+            if coverage is not None and perc.plane is not None:
+                # The side views only say where the board was seen: every cell seen in no
+                # view and covered by no perceived object becomes an obstacle below.
+                for k, o in enumerate(views[1:], start=3):
+                    d = o.depth
+                    if noise > 0:
+                        rng = np.random.default_rng([0 if seed is None else int(seed), k])
+                        d = perception.add_depth_noise(d, noise, 0.0, rng)
+                    cov = perception.view_coverage(
+                        d, o.intrinsics, o.camera_pose, perc.plane, coverage
+                    )
+                    coverage = coverage.union(cov)
         except ValidationError:
             raise
         except Exception as e:  # noqa: BLE001 - a robot reports a failed perception, not a crash
@@ -629,20 +729,8 @@ def run_episode(
                     raise ValidationError("obstacle_offsets", name, "not a matched object")
                 s = fitted[j]
                 fitted[j] = s.with_pose((s.center[0] + dx, s.center[1] + dy), s.theta)
-        # The obstacles are every part perception hands over for the objects other than the
-        # target (moved with their object's fault-injection offset).
-        shift = {}
-        for name, (dx, dy) in (obstacle_offsets or {}).items():
-            shift[fit_of[name]] = (dx, dy)
-        obstacles = []
-        for j, o in enumerate(objs):
-            if j == fit_of[target_name]:
-                continue
-            dx, dy = shift.get(j, (0.0, 0.0))
-            for part in getattr(o, "parts", ()) or (o.sq,):
-                obstacles.append(
-                    part.with_pose((part.center[0] + dx, part.center[1] + dy), part.theta)
-                )
+        shift = {fit_of[name]: d for name, d in (obstacle_offsets or {}).items()}
+        obstacles = _neighbour_obstacles(objs, fit_of[target_name], shift)
         # The planned body is what moves at shelf height: the held object and, where an
         # obstacle reaches the gripper's height, the gripper (the suction cup on the held
         # object's top, kept TOOL_CLEARANCE from everything).
@@ -651,28 +739,39 @@ def run_episode(
         in_play = any(o.height >= top for j, o in enumerate(objs) if j != ti)
         body = planned_body(fitted[ti], tool_radius=TOOL_RADIUS if in_play else 0.0)
         pinfo["planned_body"] = {"tool_included": bool(in_play), "sq": body.to_dict()}
-        scn = build_planning_scenario(
-            shelf_scn, fitted, ti, name=scene_name, obstacles=obstacles, body=body
-        )
-
+        # What no view saw may hold an object: covered (unseen_space "cover" or "prefer"),
+        # slivers thinner than UNSEEN_MIN_WIDTH aside.
+        unseen = ()
+        if coverage is not None and unseen_space != "ignore":
+            unseen = perception.unseen_obstacles(
+                coverage, known=obstacles, clear=[body], min_width=UNSEEN_MIN_WIDTH
+            )
         t0 = _clock()
-        # Default margin: a preference, not a wall. Where the passage is too narrow for it, or
-        # no route keeps it through the turns, halve it, then plan without (the report says
-        # which margin was used). An explicit margin is used as given.
-        schedule = [margin] if safety_margin is not None else [margin, margin / 2, 0.0]
-        tried = []
-        rungs = list(dict.fromkeys(schedule))
-        for m in rungs:
-            # Every rung gets the planner's complete stage (where the roadmap fails to keep a
-            # margin, the lattice often still finds a path keeping it); the rungs before the
-            # last get a shorter time limit, and running out of it also relaxes the margin.
-            last = m == rungs[-1]
-            opts = {"time_limit": PLAN_TIME_LIMIT if last else RUNG_TIME_LIMIT}
-            plan = _plan(scn, m, **{**opts, **(planner_options or {})})
-            tried.append({"margin": m, "status": plan.status, "reason": plan.reason})
-            retry = MARGIN_RETRY_REASONS + (() if last else ("time_limit",))
-            if plan.status == "success" or plan.reason not in retry:
-                break
+        explicit = safety_margin is not None
+        scn = build_planning_scenario(
+            shelf_scn, fitted, ti, name=scene_name, obstacles=obstacles + list(unseen), body=body
+        )
+        plan, tried, m = _plan_rungs(scn, margin, explicit, planner_options)
+        used, blocks = ("cover" if unseen else "ignore"), None
+        if unseen and plan.status != "success" and plan.reason in MARGIN_RETRY_REASONS:
+            # Would the perceived objects alone let it through (each grown by perception's
+            # priors for its hidden parts)? Then what blocks the way is shelf that no view
+            # saw: "prefer" takes that plan, "cover" only says so.
+            prior_objs = _with_priors(perc, keep, depth, obs, params) or objs
+            seen_only = scn.replace(obstacles=tuple(_neighbour_obstacles(prior_objs, ti, shift)))
+            other, tried2, m2 = _plan_rungs(seen_only, margin, explicit, planner_options)
+            blocks = other.status == "success"
+            if blocks and unseen_space == "prefer":
+                plan, scn, m, used = other, seen_only, m2, "ignore"
+                tried = tried + [{**t, "unseen": "ignore"} for t in tried2]
+        pinfo["unseen"] = {
+            "n_views": len(views),
+            "free_fraction": None if coverage is None else coverage.free_fraction,
+            "mode": unseen_space,
+            "used": used,
+            "n_obstacles": len(unseen) if used == "cover" else 0,
+            "blocks": blocks,
+        }
         base["safety_margin"] = m
         lap("plan", t0)
         if artifacts is not None:
@@ -686,7 +785,10 @@ def run_episode(
             "ground_truth_feasible": gt_feasible,
         }
         if pdict.get("status") != "success":
-            return finish("no_path", pdict.get("reason"), **common)
+            detail = pdict.get("reason")
+            if blocks:
+                detail = f"{detail}: only through unobserved shelf"
+            return finish("no_path", detail, **common)
 
         tt = truth[target_name]
         # The footprint is symmetric under a half turn: take the true heading nearest the
