@@ -741,8 +741,8 @@ def run_episode(
         pinfo["planned_body"] = {"tool_included": bool(in_play), "sq": body.to_dict()}
         # What no view saw may hold an object: covered (unseen_space "cover" or "prefer"),
         # slivers thinner than UNSEEN_MIN_WIDTH aside.
-        unseen = ()
-        if coverage is not None and unseen_space != "ignore":
+        unseen, covered = (), coverage is not None and unseen_space != "ignore"
+        if covered:
             unseen = perception.unseen_obstacles(
                 coverage, known=obstacles, clear=[body], min_width=UNSEEN_MIN_WIDTH
             )
@@ -752,7 +752,7 @@ def run_episode(
             shelf_scn, fitted, ti, name=scene_name, obstacles=obstacles + list(unseen), body=body
         )
         plan, tried, m = _plan_rungs(scn, margin, explicit, planner_options)
-        used, blocks = ("cover" if unseen else "ignore"), None
+        used, blocks = ("cover" if covered else "ignore"), None
         if unseen and plan.status != "success" and plan.reason in MARGIN_RETRY_REASONS:
             # Would the perceived objects alone let it through (each grown by perception's
             # priors for its hidden parts)? Then what blocks the way is shelf that no view
