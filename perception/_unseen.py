@@ -268,22 +268,20 @@ def unseen_obstacles(coverage, known=(), clear=(), clear_margin=0.006, min_width
 
     res = coverage.resolution
     ny, nx = coverage.shape
-    pts = coverage.centers()
     # A cell whose centre is inside a known obstacle is covered: the rest of it lies within
     # half a cell diagonal of that obstacle, too thin to hide an object.
-    taken = np.zeros(len(pts), bool)
+    taken = np.zeros((ny, nx), bool)
     for s in known:
-        taken |= _inside(s, pts)
+        _mark(coverage, s, 0.0, taken)
     # Every cell that comes within clear_margin of the body (its centre within clear_margin
     # plus half a cell diagonal of it) stays free: the cells left are all farther.
-    free = np.zeros(len(pts), bool)
-    reach = clear_margin + res / np.sqrt(2.0)
+    free = np.zeros((ny, nx), bool)
     for s in clear:
-        free |= _near(s, pts, reach)
+        _mark(coverage, s, clear_margin + res / np.sqrt(2.0), free)
     # Object points over seen board block their cell even next to a known obstacle: there
     # they are its object's parts that the obstacle does not hold (tried: leaving those
     # within 8 mm of it free let an episode touch a toy's hidden arm).
-    unseen = (~coverage.free.ravel() & ~taken & ~free).reshape(ny, nx).astype(np.uint8)
+    unseen = (~coverage.free & ~taken & ~free).astype(np.uint8)
     k = max(1, int(np.ceil(min_width / res)))
     if k > 1:
         unseen = cv2.morphologyEx(unseen, cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
@@ -297,25 +295,31 @@ def unseen_obstacles(coverage, known=(), clear=(), clear_margin=0.006, min_width
     return tuple(out)
 
 
-def _inside(s, pts):
-    """Points inside superellipse ``s`` (its bounding box tested first)."""
-    r = max(s.a, s.b) * np.sqrt(2.0)
-    near = np.all(np.abs(pts - np.asarray(s.center)) <= r, axis=1)
-    out = np.zeros(len(pts), bool)
-    if near.any():
-        out[near] = s.gauge(pts[near]) <= 1.0
-    return out
+def _mark(coverage, s, reach, out):
+    """Set ``out`` (shape of the grid) where a cell centre is inside ``s`` or, with
+    ``reach > 0``, within ``reach`` of it. Only the cells of the shape's bounding box (grown
+    by ``reach``) are tested.
 
-
-def _near(s, pts, reach, n_boundary=1024):
-    """Points inside ``s`` or within ``reach`` of it (nearest of ``n_boundary`` boundary
-    samples: the chords between samples lie inside a convex shape, so the sampled distance
-    over-estimates by at most their sagitta, micrometres at centimetre size; the test then
-    errs on keeping a cell an obstacle)."""
-    out = _inside(s, pts)
+    Distances are to the nearest of 1024 boundary samples: the chords between samples lie
+    inside a convex shape, so the sampled distance over-estimates by at most their sagitta,
+    micrometres at centimetre size (a cell near the limit then stays an obstacle)."""
+    res = coverage.resolution
+    ny, nx = coverage.shape
     r = max(s.a, s.b) * np.sqrt(2.0) + reach
-    cand = np.flatnonzero(~out & np.all(np.abs(pts - np.asarray(s.center)) <= r, axis=1))
-    if cand.size:
-        d, _ = cKDTree(s.sample_boundary(n_boundary)).query(pts[cand])
-        out[cand[d <= reach]] = True
-    return out
+    c0 = max(0, int(np.floor((s.center[0] - r - coverage.x0) / res)))
+    c1 = min(nx, int(np.ceil((s.center[0] + r - coverage.x0) / res)) + 1)
+    r0 = max(0, int(np.floor((s.center[1] - r - coverage.y0) / res)))
+    r1 = min(ny, int(np.ceil((s.center[1] + r - coverage.y0) / res)) + 1)
+    if c0 >= c1 or r0 >= r1:
+        return
+    X, Y = np.meshgrid(
+        coverage.x0 + res * (np.arange(c0, c1) + 0.5),
+        coverage.y0 + res * (np.arange(r0, r1) + 0.5),
+    )
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    hit = s.gauge(pts) <= 1.0
+    if reach > 0 and not hit.all():
+        rest = np.flatnonzero(~hit)
+        d, _ = cKDTree(s.sample_boundary(1024)).query(pts[rest])
+        hit[rest[d <= reach]] = True
+    out[r0:r1, c0:c1] |= hit.reshape(r1 - r0, c1 - c0)
