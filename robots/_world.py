@@ -268,8 +268,8 @@ def _build_mesh_object(p, cid, obj, rgba, mass=None, pose=None):
         -1,
         lateralFriction=FRICTION,
         # Without rolling resistance a ball (the soccer ball) dropped by the settling keeps
-        # rolling: 8 of 200 mixed episodes failed on a ball that moved 4-15 mm while nothing
-        # touched it.
+        # rolling: the 7 object_displaced failures of the mixed 200-seed batch at 653e8c3
+        # were balls that moved 4-15 mm while nothing touched them.
         rollingFriction=MESH_ROLLING_FRICTION,
         spinningFriction=0.001,
         # Bullet would inflate every hull by its collision margin: the shape is the mesh.
